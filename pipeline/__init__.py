@@ -1,0 +1,1 @@
+"""exo-lbd: learning by demonstration for the NESM exoskeleton (Lauretti et al.)."""

@@ -1,0 +1,1 @@
+"""Readers, writers and table schemas for recordings and stage outputs."""
