@@ -122,34 +122,62 @@ def _pad5(q: Any) -> Any:
     return xp.concatenate([q, zero], -1) if xp is np else xp.cat([q, zero], -1)
 
 
-def link_rotations(q: Any) -> list[Any]:
-    """Cumulative rotations R_01 .. R_05 of the joint frames, each (..., 3, 3)."""
+def _post_multiply(cols: list[Any], axis: str, angle: Any) -> list[Any]:
+    """Columns of R @ R_axis(angle), given the columns (..., 3) of R.
+
+    A rotation about a principal axis mixes only two columns, so the chain is a few vector
+    operations per joint instead of 3x3 products (this is what makes batched FK fast).
+    """
+    c, s = _xp(angle).cos(angle)[..., None], _xp(angle).sin(angle)[..., None]
+    x, y, z = cols
+    if axis == "x":
+        return [x, c * y + s * z, c * z - s * y]
+    if axis == "y":
+        return [c * x - s * z, y, s * x + c * z]
+    return [c * x + s * y, c * y - s * x, z]
+
+
+def _chain_columns(q: Any) -> list[list[Any]]:
+    """Columns of R_01 .. R_05 (each a list of three (..., 3) arrays)."""
     q = _pad5(q)
     xp = _xp(q)
-    local = [
-        _rot(xp, "x", q[..., 0]),
-        _rot(xp, "y", q[..., 1]),
-        _rot(xp, "z", -q[..., 2]),
-        _rot(xp, "y", -q[..., 3]),
-        _rot(xp, "z", -q[..., 4]),
+    zero, one = xp.zeros_like(q[..., 0]), xp.ones_like(q[..., 0])
+    c1, s1 = xp.cos(q[..., 0]), xp.sin(q[..., 0])
+    r01 = [
+        _stack(xp, [one, zero, zero], -1),
+        _stack(xp, [zero, c1, s1], -1),
+        _stack(xp, [zero, -s1, c1], -1),
     ]
-    out = [local[0]]
-    for r in local[1:]:
-        out.append(out[-1] @ r)
-    return out
+    r02 = _post_multiply(r01, "y", q[..., 1])
+    r03 = _post_multiply(r02, "z", -q[..., 2])
+    r04 = _post_multiply(r03, "y", -q[..., 3])
+    r05 = _post_multiply(r04, "z", -q[..., 4])
+    return [r01, r02, r03, r04, r05]
+
+
+def link_rotations(q: Any) -> list[Any]:
+    """Cumulative rotations R_01 .. R_05 of the joint frames, each (..., 3, 3).
+
+    Local rotations: R_x(q1), R_y(q2), R_z(-q3), R_y(-q4), R_z(-q5) (axes of the table above).
+    """
+    xp = _xp(q)
+    return [_stack(xp, cols, -1) for cols in _chain_columns(q)]
 
 
 def forward_kinematics(q: Any, upper_arm: Any, forearm: Any) -> ArmPose:
     """Elbow, wrist and hand frame for joint angles `q` (..., 5) [rad] and arm lengths [m]."""
     q = _pad5(q)
     xp = _xp(q)
-    r01, r02, r03, r04, r05 = link_rotations(q)
+    _, r02, _, r04, r05 = _chain_columns(q)
     d3 = upper_arm if xp is np else xp.as_tensor(upper_arm, dtype=q.dtype)
     d5 = forearm if xp is np else xp.as_tensor(forearm, dtype=q.dtype)
-    elbow = -r02[..., :, 2] * (xp.zeros_like(q[..., 0]) + d3)[..., None]
-    wrist = elbow - r04[..., :, 2] * (xp.zeros_like(q[..., 0]) + d5)[..., None]
-    hand0 = HAND_AT_ZERO if xp is np else xp.as_tensor(HAND_AT_ZERO, dtype=q.dtype)
-    return ArmPose(elbow=elbow, wrist=wrist, hand=r05 @ hand0)
+    d3 = xp.zeros_like(q[..., 0]) + d3
+    d5 = xp.zeros_like(q[..., 0]) + d5
+    elbow = -r02[2] * d3[..., None]
+    wrist = elbow - r04[2] * d5[..., None]
+    # Hand frame = R_05 @ HAND_AT_ZERO: x_H = R_05 e_y, y_H = R_05 e_x, z_H = -R_05 e_z.
+    hand = _stack(xp, [r05[1], r05[0], -r05[2]], -1)
+    return ArmPose(elbow=elbow, wrist=wrist, hand=hand)
 
 
 def wrist_position(q: Any, upper_arm: Any, forearm: Any) -> Any:
@@ -307,8 +335,9 @@ def inverse_kinematics_swivel(
     gamma = np.asarray(gamma, dtype=float)
     if not np.all(np.isfinite(gamma)) or np.any(np.abs(gamma) > np.pi + 1e-12):
         raise KinematicsError(f"swivel angle must be finite and within [-pi, pi], got {gamma}")
-    shape = np.broadcast_shapes(wrist.shape[:-1], gamma.shape, np.shape(upper_arm),
-                                np.shape(forearm))
+    shape = np.broadcast_shapes(
+        wrist.shape[:-1], gamma.shape, np.shape(upper_arm), np.shape(forearm)
+    )
     wrist = np.broadcast_to(wrist, shape + (3,))
     gamma = np.broadcast_to(gamma, shape)
     d3 = np.broadcast_to(np.asarray(upper_arm, float), shape)
@@ -316,7 +345,9 @@ def inverse_kinematics_swivel(
     dist = np.linalg.norm(wrist, axis=-1)
     q4 = elbow_flexion_for_reach(dist, d3, d5)
     centre, radius, u, v = _swivel_circle(wrist, d3, d5)
-    elbow = centre + radius[..., None] * (np.cos(gamma)[..., None] * u + np.sin(gamma)[..., None] * v)
+    elbow = centre + radius[..., None] * (
+        np.cos(gamma)[..., None] * u + np.sin(gamma)[..., None] * v
+    )
     ex, ey, ez = elbow[..., 0] / d3, elbow[..., 1] / d3, elbow[..., 2] / d3
     q2 = -np.arcsin(np.clip(ex, -1.0, 1.0))
     q1 = np.arctan2(ey, -ez)
@@ -344,10 +375,46 @@ def check_limits(q: np.ndarray, limits_rad: np.ndarray, what: str = "configurati
     high = q > limits_rad[:, 1] + 1e-9
     bad = low | high
     if np.any(bad):
-        idx = tuple(np.argwhere(bad)[0])
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
         joint = JOINTS[idx[-1]]
         lo, hi = np.rad2deg(limits_rad[idx[-1]])
         raise JointLimitError(
             f"{what}: {joint} = {math.degrees(q[idx]):.2f} deg at sample {idx[:-1]} is outside "
             f"[{lo:.1f}, {hi:.1f}] deg ({int(bad.sum())} violations)"
         )
+
+
+# Standard Denavit-Hartenberg parameters of the same chain (docs/kinematics.md), with
+# T_{i-1,i} = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i). The DH base frame 0 has
+# x0 = z_B, y0 = -y_B, z0 = x_B (the sAA axis); the hand frame is Rz(-pi/2) after frame 5.
+DH_BASE = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]])
+DH_THETA_OFFSET = np.array([0.0, -np.pi / 2, 0.0, np.pi, 0.0])
+DH_ALPHA = np.array([np.pi / 2, np.pi / 2, np.pi / 2, np.pi / 2, 0.0])
+DH_HAND = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # Rz(-pi/2)
+
+
+def dh_table(upper_arm: float, forearm: float) -> np.ndarray:
+    """DH rows (5, 4): theta offset [rad], d [m], a [m], alpha [rad]; theta_i = q_i + offset."""
+    d = np.array([0.0, 0.0, upper_arm, 0.0, forearm])
+    return np.stack([DH_THETA_OFFSET, d, np.zeros(5), DH_ALPHA], -1)
+
+
+def forward_kinematics_dh(q: np.ndarray, upper_arm: float, forearm: float) -> np.ndarray:
+    """Hand pose (..., 4, 4) in the base frame B from the DH table (an independent FK)."""
+    q = _pad5(np.asarray(q, dtype=float))
+    table = dh_table(upper_arm, forearm)
+    pose = np.zeros(q.shape[:-1] + (4, 4))
+    pose[..., :3, :3] = DH_BASE
+    pose[..., 3, 3] = 1.0
+    for i in range(5):
+        theta = q[..., i] + table[i, 0]
+        ct, st = np.cos(theta), np.sin(theta)
+        ca, sa = np.cos(table[i, 3]), np.sin(table[i, 3])
+        step = np.zeros(q.shape[:-1] + (4, 4))
+        step[..., 0, :] = np.stack([ct, -st * ca, st * sa, table[i, 2] * ct], -1)
+        step[..., 1, :] = np.stack([st, ct * ca, -ct * sa, table[i, 2] * st], -1)
+        step[..., 2, :] = [0.0, sa, ca, table[i, 1]]
+        step[..., 3, 3] = 1.0
+        pose = pose @ step
+    pose[..., :3, :3] = pose[..., :3, :3] @ DH_HAND
+    return pose

@@ -42,5 +42,14 @@ def setup_stage_logging(stage: str, log_dir: Path | str = "reports/logs") -> log
 
 def progress(items: Iterable[T], desc: str, total: int | None = None) -> Iterator[T]:
     """A progress bar over a loop of trials (tqdm to stderr; quiet when not a TTY and CI)."""
-    return iter(tqdm(items, desc=desc, total=total, unit="trial", dynamic_ncols=True,
-                     mininterval=1.0, file=sys.stderr))
+    return iter(
+        tqdm(
+            items,
+            desc=desc,
+            total=total,
+            unit="trial",
+            dynamic_ncols=True,
+            mininterval=1.0,
+            file=sys.stderr,
+        )
+    )

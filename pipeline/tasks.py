@@ -47,7 +47,9 @@ TASKS: dict[str, Task] = {
         (
             Subtask("1-1", "drink", "reach the glass", "glass", "left", True),
             Subtask("1-2", "drink", "reach the mouth", "mouth", "left", False),
-            Subtask("1-3", "drink", "reach the table for releasing the glass", "glass", "left", False),
+            Subtask(
+                "1-3", "drink", "reach the table for releasing the glass", "glass", "left", False
+            ),
             Subtask("1-4", "drink", "go back to the rest position", "rest", "down", False),
         ),
     ),
@@ -58,7 +60,9 @@ TASKS: dict[str, Task] = {
         (
             Subtask("2-1", "pour", "reach the bottle", "bottle", "left", True),
             Subtask("2-2", "pour", "pour the water into the glass", "pour_point", "pour", True),
-            Subtask("2-3", "pour", "reach the table for releasing the bottle", "bottle", "left", False),
+            Subtask(
+                "2-3", "pour", "reach the table for releasing the bottle", "bottle", "left", False
+            ),
             Subtask("2-4", "pour", "go back to the rest position", "rest", "down", False),
         ),
     ),

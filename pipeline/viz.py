@@ -65,7 +65,9 @@ class RerunLogHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            level = rr.TextLogLevel.ERROR if record.levelno >= logging.ERROR else rr.TextLogLevel.WARN
+            level = (
+                rr.TextLogLevel.ERROR if record.levelno >= logging.ERROR else rr.TextLogLevel.WARN
+            )
             self.rec.log(self.entity, rr.TextLog(self.format(record), level=level))
         except Exception:  # a viewer problem must never break a stage
             self.handleError(record)
