@@ -28,14 +28,239 @@ limits:                      # joint ranges [deg], order sAA, sFE, sIE, eFE, wPS
     eFE: 240.0
     wPS: 300.0
 
-sim: {}
-protocol: {}
-ingest: {}
-segment: {}
-fit: {}
-train: {}
-evaluate: {}
-export: {}
+sim:                         # simulated volunteer + rig (pipeline/sim, stage simulate)
+  n_jobs: 2
+  formats: [ros1, ros2_sqlite3, ros2_mcap]   # NESM log format = formats[trial index % 3]
+  truth_rate_hz: 100.0
+  nesm_epoch_s: 1555000000    # NESM clock at the first trial's start
+  trial_spacing_s: 120
+  topics:
+    joint_states: /nesm/joint_states
+    events: /nesm/events
+    object_pose: /optitrack/{object}/pose
+    imu_forearm: /imu/forearm
+    imu_hand: /imu/hand
+  motor:                     # pipeline/sim/motor.py documents the models and sources
+    fitts_a_s: 0.45          # movement time T = a + b log2(1 + D/W)  (Fitts / MacKenzie)
+    fitts_b_s: 0.16
+    target_width_m: 0.04
+    duration_cv: 0.06
+    curvature: 0.06
+    endpoint_sd_m: 0.004
+    swivel_sd_deg: 3.0
+    swivel_grid: 181
+    limit_margin_deg: 5.0
+    still_s: 1.2
+    grasp_pause_s: 0.35
+    release_pause_s: 0.30
+    drink_pause_s: 1.0
+    pour_pause_s: 1.2
+    pause_cv: 0.15
+  timing:                    # every stream
+    jitter_s: 0.0002
+    latency_s: [0.0002, 0.002]
+    drop_rate: 0.005
+    duplicates_per_stream: [0, 3]
+  nesm:
+    rate_hz: 200.0
+    encoder_counts: 16384    # 2^14 per revolution
+    position_noise_rad: 0.0002
+    velocity_noise_rad_s: 0.01
+    effort_sd_nm: 0.03
+    event_latency_s: [0.02, 0.15]
+  tracker:
+    rate_hz: 30.0
+    noise_m: 0.0005
+  imu:
+    rate_hz: 100.0
+    clock_offset_s: 0.5
+    clock_drift_ppm: 50.0
+    lead_s: 0.6
+    mount_nominal_deg:       # sensor->segment rotation, xyz Euler [deg]
+      forearm: [0.0, 0.0, 90.0]
+      hand: [0.0, 0.0, -90.0]
+    mount_error_deg: 3.0
+    forearm_position: 0.7
+    heading_drift_deg_min: 3.0
+    heading_offset_sd_deg: 2.0
+    disturbance_per_min: 2.0
+    disturbance_deg: [5.0, 20.0]
+    disturbance_decay_s: [0.5, 3.0]
+    orientation_noise_deg: 0.3
+    gyro_noise_rad_s: 0.01
+    gyro_bias_rad_s: 0.01
+    accel_noise_m_s2: 0.05
+protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base frame, metres
+  repetitions: 5
+  positions_per_task: null   # small profile: keep this many positions per task
+  tasks: [drink, pour, shap]
+  table_z_m: -0.32
+  mouth_m: [0.36, 0.16, 0.14]
+  rest_m: [0.34, -0.10, -0.30]
+  head_m: [0.05, 0.20, 0.25]
+  grasp_offset_m:            # wrist relative to the object's base when grasped (z: grasp height)
+    glass: [-0.02, -0.04, 0.07]
+    bottle: [-0.02, -0.04, 0.09]
+    sphere: [0.0, 0.0, 0.08]
+    target: [0.0, 0.0, 0.08]
+  pour:
+    offset_m: [-0.02, -0.07, 0.16]
+    azimuth_deg: {lo: 16.0, hi: 24.0}
+    tilt_rad: {lo: 0.6, hi: 0.9}
+  shap:
+    move_azimuth_deg: {lo: 10.0, hi: 22.0}
+    move_distance_m: {lo: -0.04, hi: 0.04}
+  workspace:
+    distance_m: {lo: 0.41, hi: 0.53}
+    azimuth_deg: {lo: -32.0, hi: 16.0}
+    eval_margin_m: 0.01
+    eval_margin_deg: 2.0
+  train_counts: {drink: 41, pour: 15, shap: 25}
+  eval_counts: {drink: 238, pour: 75, shap: 125}
+  tracker_to_base:           # p_base = R(rpy) p_tracker + t
+    translation_m: [0.85, -0.60, -1.05]
+    rpy_deg: [90.0, 0.0, 180.0]
+  gca: {arm_min_m: 0.30, arm_max_m: 0.38, step_m: 0.02}
+ingest:                      # bags + MCAP in, clean trials out (pipeline/io, imu, clock)
+  raw_dir: data/raw
+  out_dir: data/interim
+  rate_hz: 100.0             # uniform output grid
+  max_gap_s: 0.1             # longer gaps between samples are flagged (column `gap`)
+  max_quarantine_fraction: 0.05
+  n_jobs: 2
+  joint_names: [sAA, sFE, sIE, eFE]
+  objects: [glass, bottle, sphere, target]
+  topics:
+    joint_states: /nesm/joint_states
+    events: /nesm/events
+    object_pose: /optitrack/{object}/pose
+    imu_forearm: /imu/forearm
+    imu_hand: /imu/hand
+  msgtypes:
+    joint_state: [sensor_msgs/msg/JointState, sensor_msgs/JointState]
+    string: [std_msgs/msg/String, std_msgs/String]
+    pose: [geometry_msgs/msg/PoseStamped, geometry_msgs/PoseStamped]
+    imu: [sensor_msgs/msg/Imu, sensor_msgs/Imu]
+  manifest:
+    file: trials.csv
+    columns: [trial_id, subject_id, upper_arm_m, forearm_m, task, position_index, repetition,
+              nesm_path, imu_path]
+  tracker_to_base:           # p_base = R(rpy) p_tracker + t; the rig's calibration
+    translation_m: [0.85, -0.60, -1.05]
+    rpy_deg: [90.0, 0.0, 180.0]
+  imu:
+    still_s: 0.8             # initial still pose used for alignment and gyro bias
+    forearm_axis_in_hand_sensor: [0.0, 0.0, 1.0]   # nominal: sign of the axis found
+    still_pose_wps: palm_down   # calibration pose: palm on the table (eq. 24)
+    angle_meas_std_deg: 2.0
+    rate_meas_std_deg_s: 1.0
+    rate_process_std_deg_s2: 400.0
+    bias_process_std_deg_s: 0.05
+    innovation_gate_sigma: 4.0
+    kalman_backend: numpy    # filterpy = the reference implementation (same numbers, slower)
+  clock:
+    grid_hz: 200.0
+    max_offset_s: 1.0
+    max_drift_ppm: 100.0     # loggers drift tens of ppm: a steeper slope is noise
+    window_s: 4.0
+    max_local_lag_s: 0.02
+    min_correlation: 0.6
+  verify_samples: 3          # bulk decoders checked against the libraries' on this many msgs
+segment:                     # subtask segmentation (pipeline/segment.py)
+  speed_joints: [sAA, sFE, sIE, eFE]   # joint-space speed from the NESM encoders (wPS is IMU-derived)
+  smooth_window_s: 0.25      # Savitzky-Golay window of the speed [s]
+  on_fraction: 0.1           # hysteresis: motion on above this fraction of the trial's peak speed
+  off_fraction: 0.04         # ... off below this fraction (or noise_factor x the still noise)
+  noise_factor: 5.0
+  edge_lo: 0.1               # band of each edge (fractions of the motion's peak) fitted for onset/offset
+  edge_hi: 0.4
+  min_peak_fraction: 0.15    # motions with a lower peak are blips
+  min_dwell_s: 0.08          # shorter pauses join two motions
+  min_motion_s: 0.25         # shorter motions are noise bursts
+  event_margin_s: 0.2        # event windows widened by this (> the trigger latency) when assigning motions
+  n_jobs: 2
+fit:                         # DMP fit (pipeline/dmp.py): eqs 1-12
+  n_kernels: 20
+  allocation: critical       # critical (eqs 5-9) | uniform (Ijspeert) | uniform_eq7 (eqs 5-9, no critical points)
+  alpha_q: 25.0
+  beta_q: 6.25               # alpha_q / 4: critically damped
+  alpha_x: 4.6               # phase at the subtask's end x(1) = exp(-alpha_x) = 0.01
+  alpha_z: 0.8               # eq. 6 depth of the dip at each critical point
+  beta_z: 50.0               # eq. 6 sharpness of the dip [1 / normalised time^2]
+  gamma_z: 0.3               # eq. 7
+  delta_z: 0.001             # eq. 7 minimum width [normalised time]
+  v_floor: 0.05              # V_c clipped below (overlapping dips)
+  uniform_overlap: 0.5       # uniform: kernel value at the neighbour's centre
+  critical_kinds: [velocity_zero, motion_ends]   # also: acceleration_peak
+  hysteresis: 0.1            # velocity sign needs |v| above this fraction of its peak
+  min_prominence_deg: 0.5    # smaller excursions are not reversals
+  rest_fraction: 0.02        # |v| below this fraction of its peak = at rest
+  acc_prominence: 0.3
+  pool_bandwidth: 0.03       # pooling critical points over demonstrations [normalised time]
+  pool_min_support: 0.3      # kept when shared by this many points per demonstration
+  smooth_window_s: 0.11      # Savitzky-Golay window for q, dq, ddq [s]
+  polyorder: 3
+  mode_threshold: 0.2        # amplitude mode when |g - q0| < this x range in any demonstration
+  grid_samples: 1001         # normalised-time grid of the reconstruction
+  sweep_kernels: [5, 10, 15, 20, 25, 30]
+  n_jobs: 2
+train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3.2.3)
+  hidden: 10                 # M sigmoid hidden neurons per network (Figure 4)
+  init_scale: 0.5            # std of the initial weights (normalised inputs)
+  goal_weight: 1.0           # loss weight of the goal angle Q vs each DMP weight
+  torch_threads: 1           # single-threaded solve: bit-identical, shares the CPU
+  split: {train: 0.70, val: 0.15, test: 0.15, train_extremes: true, anchors: 0}   # grouped by (task, position)
+  lm:                        # eqs 13-18, Nielsen/Lourakis damping update
+    max_iter: 300            # N_MAX
+    eps_grad: 1.0e-9         # eps1 on max |J^T eps|
+    eps_step: 1.0e-10        # eps2 on |delta| / |p|
+    mu_init: 1.0e-3          # mu0 = mu_init * max diag(J^T J)
+    patience: 25             # early stop: accepted steps without a better validation loss
+    restarts: 3              # seeded restarts, best on validation kept
+  adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
+  planner_rate_hz: 1000.0    # controller grid of the runtime planner
+  adaptation:                # anthropometry adaptation (Figure 5)
+    loops: 2
+    mode: output             # output: Q += J+ e (default) | input: P_in += e (paper figure)
+    damping_m: 1.0e-4        # damping of the pseudo-inverse
+    respect_limits: true     # output correction keeps goals inside limits.mechanical_deg
+  rerun_test_trials: 3       # test trials per task recorded in reports/rerun/train.rrd
+evaluate:                    # CA + GCA-sim, baselines, indices (paper 2.4, 2.6.2)
+  ca_subject:                # CA subject (paper 2.6.2.1: 30 cm / 30 cm)
+    upper_arm_m: 0.30
+    forearm_m: 0.30
+  rate_hz: 1000.0            # baseline grid and Euler step of eq. 26 [Hz]
+  duration_s: null           # D of eq. 19 [s]; null = each subtask's DMP tau
+  ik_gain_position: 20.0     # K of eq. 26, wrist rows [1/s]
+  ik_gain_orientation: 20.0  # K of eq. 26, palm rows [1/s]
+  ik_max_condition: 1.0e+6   # cond(J_A) above this = singular (reported)
+  swivel_deg: 30.0           # gamma fixed a priori (2.4.1); 0 elbow down, > 0 lateral
+  rest_swivel_deg: null      # gamma of the rest posture; null = median of the demonstrations
+  pour_pronation_deg: 43.0   # baselines' 2-2 palm target: pronation from palm-left
+  bottle_tip_in_hand_m: null # (x_H, y_H, z_H) [m]; null = calibrated from demonstrated pours
+  thresholds:                # success, eq. 36 (paper 2.6.2.6)
+    position_mm: 15.0
+    orientation_deg: 15.0    # pi/12
+    pour_position_mm: 30.0   # the glass radius
+    pour_tilt_deg: [0.0, 60.0]
+    phjl_max: 1.0
+  alpha: 0.05                # Wilcoxon family-wise level, Bonferroni-corrected
+  timing_repeats: 50         # cycle time: median over this many single plan calls,
+  timing_budget_s: 2.0       # or over those that fit in this budget (>= 3) per method/subtask
+  gca_subjects_per_batch: 1  # GCA-sim subjects per planner batch
+export:                      # frozen planner data/planner/ (pipeline.export)
+  workspace_margin_m: 0.03   # objects may lie this far outside the training positions' hull
+  max_start_deviation_rad: 0.2  # start joints this far outside the training starts: refused
+  upper_arm_range_m: null    # null: the GCA-sim range of data/raw/scene/gca_subjects.parquet
+  forearm_range_m: null
+  arm_length_margin_m: 0.001 # a tape measure's resolution beyond the trained range
+  limit_tolerance: 1.0e-9    # slack on mechanical/velocity limit checks (rounding only)
+  max_batch: 65536           # .pt2 has a dynamic batch dim; the AOTI package is batch 1
+  aoti: true
+  compile_threads: 1
+  parity_tolerance_rad: 1.0e-6
+  parity_chunk: 128          # rows per call (the planner gathers per-row rollout maps)
+  rerun_positions_per_task: 2
 
 rerun:
   enabled: true

@@ -1,12 +1,72 @@
-"""`params.yaml:train` — parameters of the `train` stage (owner: the train stage)."""
+"""`params.yaml:train` — networks, Levenberg–Marquardt, Adam comparison, split, runtime planner."""
 
 from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
 
 from pipeline.config.base import Section
 
 
+class SplitParams(Section):
+    """Grouped split by (task, position_index): every repetition of a position in one part."""
+
+    train: float = Field(default=0.70, gt=0, lt=1)
+    val: float = Field(default=0.15, gt=0, lt=1)
+    test: float = Field(default=0.15, gt=0, lt=1)
+    # Positions at the min/max of a context coordinate always train, plus this many leading
+    # positions of the farthest-point order: held-out positions are interpolations.
+    train_extremes: bool = True
+    anchors: int = Field(default=0, ge=0, le=20)
+
+    @model_validator(mode="after")
+    def _sums_to_one(self) -> SplitParams:
+        total = self.train + self.val + self.test
+        if abs(total - 1.0) > 1e-9:
+            raise ValueError(f"train + val + test must be 1, got {total}")
+        return self
+
+
+class LMParams(Section):
+    """Levenberg–Marquardt (paper eqs 13–18; Lourakis 2005 / Nielsen damping update)."""
+
+    max_iter: int = Field(default=300, ge=1, le=100_000)  # N_MAX
+    eps_grad: float = Field(default=1e-9, gt=0)  # eps1 on max |J^T eps|
+    eps_step: float = Field(default=1e-10, gt=0)  # eps2 on |delta| relative to |p|
+    mu_init: float = Field(default=1e-3, gt=0)  # tau: mu0 = tau * max diag(J^T J)
+    patience: int = Field(default=25, ge=1)  # accepted steps without a better validation loss
+    restarts: int = Field(default=3, ge=1, le=50)
+
+
+class AdamParams(Section):
+    lr: float = Field(default=0.01, gt=0, lt=1)
+    max_epochs: int = Field(default=3000, ge=1, le=1_000_000)
+    patience: int = Field(default=300, ge=1)
+
+
+class AdaptationParams(Section):
+    """Anthropometry adaptation (paper 2.3.2.3, Figure 5)."""
+
+    loops: int = Field(default=2, ge=0, le=20)
+    mode: Literal["output", "input"] = "output"
+    # Damping of the minimum-norm Jacobian pseudo-inverse in the output correction [m].
+    damping_m: float = Field(default=1e-4, ge=0, lt=0.1)
+    # Keep corrected goals inside the mechanical ranges (`limits.mechanical_deg`).
+    respect_limits: bool = True
+
+
 class TrainParams(Section):
-    pass
+    hidden: int = Field(default=10, ge=1, le=200)  # M, sigmoid hidden neurons
+    init_scale: float = Field(default=0.5, gt=0, le=10)  # std of the initial weights
+    goal_weight: float = Field(default=1.0, gt=0, le=100)  # loss weight of Q vs DMP weights
+    torch_threads: int = Field(default=1, ge=1, le=64)
+    split: SplitParams = SplitParams()
+    lm: LMParams = LMParams()
+    adam: AdamParams = AdamParams()
+    planner_rate_hz: float = Field(default=1000.0, gt=10, le=10_000)
+    adaptation: AdaptationParams = AdaptationParams()
+    rerun_test_trials: int = Field(default=3, ge=0, le=50)  # per task
 
 
 SECTION = TrainParams

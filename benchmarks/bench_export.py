@@ -1,0 +1,118 @@
+"""Cycle time of the frozen planner: one subtask, all joints, object position -> trajectory.
+
+Measured on `data/planner/` (or ``$EXO_LBD_PLANNER_DIR``) with one thread:
+- Python, the `torch.export` program (``torch.export.load(planner.pt2).module()``), batch 1;
+- Python, the AOTInductor package (``torch._inductor.aoti_load_package``), batch 1;
+- C++, ``controller/`` built against the wheel's libtorch (timed inside the program);
+beside the IK inverse-Jacobian baseline (`pipeline.baselines.ik_inverse_jacobian`, batched
+numpy, the Euler loop over the same grid and duration) in the same run, with the ratios.
+
+The `.pt2` module runs as a Python-interpreted FX graph (one Python call per node), so it is the
+slow Python path; the AOTI package is what a latency-bound Python or C++ caller should use.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks.timing import median_seconds
+from pipeline import baselines as bl
+from pipeline import export
+from pipeline import kinematics as kin
+from pipeline.config import load_params
+from pipeline.tasks import SUBTASKS, palm_direction
+
+REPO = Path(__file__).resolve().parents[1]
+BUILD = REPO / "build" / "controller"
+TIMED_SUBTASK = "1-1"
+# The CPU is shared: each figure is the smallest of BLOCKS medians, so a burst of load from
+# another process inflates one block, not the figure.
+BLOCKS = 5
+
+
+def _quiet_median(fn, repeats: int) -> float:
+    return min(median_seconds(fn, repeats=repeats, warmup=20) for _ in range(BLOCKS))
+
+
+def _request(frozen: export.FrozenPlanner) -> tuple[torch.Tensor, ...]:
+    """An accepted batch-1 request of TIMED_SUBTASK: the centre of its envelope."""
+    env = frozen.manifest["envelope"]
+    s = frozen.subtasks.index(TIMED_SUBTASK)
+    used = np.asarray(env["context_used"][s])
+    ctx = (np.asarray(env["context_low"][s]) + np.asarray(env["context_high"][s])) / 2 * used
+    q0 = (np.asarray(env["start_low"][s]) + np.asarray(env["start_high"][s])) / 2
+    arm = (np.asarray(env["arm_low"]) + np.asarray(env["arm_high"])) / 2
+    return (torch.tensor([s]), torch.as_tensor(ctx[None]), torch.as_tensor(arm[None]),
+            torch.as_tensor(q0[None]))
+
+
+def _cpp_cycle_us(package: Path, req: tuple[torch.Tensor, ...], iterations: int) -> float:
+    if not (BUILD / "exo_plan").is_file():
+        subprocess.run(["cmake", "-S", str(REPO / "controller"), "-B", str(BUILD),
+                        f"-DCMAKE_PREFIX_PATH={torch.utils.cmake_prefix_path}"],
+                       check=True, capture_output=True)
+        subprocess.run(["cmake", "--build", str(BUILD), "-j1"], check=True, capture_output=True)
+    index, ctx, arm, q0 = (t[0] for t in req)
+    argv = [str(BUILD / "exo_plan"), str(package), "--subtask-index", str(int(index)),
+            "--context", *map(repr, ctx.tolist()), "--arm", *map(repr, arm.tolist()),
+            "--q-start", *map(repr, q0.tolist()), "--bench", str(iterations)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(argv, capture_output=True, text=True, check=False, env=env, timeout=600)
+    if "cycle_us_median=" not in out.stderr:
+        raise RuntimeError(f"exo_plan failed ({out.returncode}): {out.stderr[-2000:]}")
+    return float(out.stderr.split("cycle_us_median=")[1].split()[0])
+
+
+def run() -> dict:
+    torch.set_num_threads(1)
+    artifact = Path(os.environ.get("EXO_LBD_PLANNER_DIR", REPO / "data" / "planner"))
+    if not (artifact / export.MANIFEST_FILE).is_file():
+        raise FileNotFoundError(f"{artifact}: no planner artifact; run `dvc repro export` first "
+                                "or set EXO_LBD_PLANNER_DIR")
+    frozen = export.load_planner(artifact)
+    req = _request(frozen)
+    status = int(frozen(*req)[3][0])
+    n_valid = int(frozen(*req)[2][0])
+    python_s = _quiet_median(lambda: frozen(*req), 300)
+
+    aoti = torch._inductor.aoti_load_package(str(artifact / export.AOTI_FILE))
+    with torch.no_grad():
+        aoti_s = _quiet_median(lambda: aoti(*req), 1000)
+    cpp_us = min(_cpp_cycle_us(artifact / export.AOTI_FILE, req, 2000) for _ in range(BLOCKS))
+
+    # Baseline: the same subtask, start, duration and grid, planned by inverse-Jacobian IK.
+    params = load_params(REPO / "params.yaml")
+    ev = params.evaluate
+    rate = float(frozen.manifest["time_grid"]["rate_hz"])
+    duration = (n_valid - 1) / rate
+    q0 = req[3].numpy()
+    arm = req[2][0].numpy()
+    target = kin.wrist_position(q0, arm[0], arm[1]) + np.array([[0.10, 0.05, 0.05]])
+    palm = palm_direction(SUBTASKS[TIMED_SUBTASK].palm)[None]
+    ik_s = median_seconds(lambda: bl.ik_inverse_jacobian(
+        q0, target, palm, arm[0], arm[1], duration, rate, ev.ik_gain_position,
+        ev.ik_gain_orientation, ev.ik_max_condition), repeats=7, warmup=1)
+
+    py_us, aoti_us, ik_us = python_s * 1e6, aoti_s * 1e6, ik_s * 1e6
+    return {
+        "artifact": str(artifact),
+        "subtask": TIMED_SUBTASK,
+        "samples": n_valid,
+        "rate_hz": rate,
+        "request_status": status,
+        "python_export_us_median": py_us,
+        "python_aoti_us_median": aoti_us,
+        "cpp_aoti_us_median": cpp_us,
+        "target_python_us": 100.0,  # met, if at all, by the AOTI package called from Python
+        "target_cpp_us": 40.0,
+        "baseline_ik_inverse_jacobian_us_median": ik_us,
+        "speedup_python_export_vs_ik": ik_us / py_us,
+        "speedup_python_aoti_vs_ik": ik_us / aoti_us,
+        "speedup_cpp_vs_ik": ik_us / cpp_us,
+        "target_speedup": 100.0,
+    }

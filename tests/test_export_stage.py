@@ -1,0 +1,172 @@
+"""Stage `export` end to end on a small synthetic `fit`/`train` output (runs in a temp dir)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from test_train_fixtures import make_dataset, write_dataset
+
+from pipeline import export
+from pipeline.planner import NETWORKS_FORMAT
+from pipeline.tasks import SUBTASKS, TASKS
+
+pytestmark = pytest.mark.xdist_group("export")
+
+
+def fake_networks(data: dict, hidden: int = 4, seed: int = 0) -> dict:
+    """A `networks.pt` payload whose outputs stay near the demonstrations' mean goal/weights."""
+    gen = torch.Generator().manual_seed(seed)
+    dmp_df, positions = data["dmp"], data["train_positions"]
+    out = {"format": NETWORKS_FORMAT, "joints": ["sAA", "sFE", "sIE", "eFE", "wPS"],
+           "hidden": hidden, "subtasks": {}}
+    for sid, st in SUBTASKS.items():
+        task = TASKS[st.task]
+        ctx = positions[positions.task == st.task][task.context_columns()].to_numpy(float)
+        rows = dmp_df[dmp_df.subtask == sid]
+        n_k = len(rows.iloc[0]["weights"])
+        y_mean = torch.zeros(5, n_k + 1, dtype=torch.float64)
+        for j, joint in enumerate(out["joints"]):
+            jr = rows[rows.joint == joint]
+            y_mean[j, 0] = float(jr["g"].mean())
+            y_mean[j, 1:] = torch.as_tensor(np.mean(np.stack(jr["weights"].to_list()), 0))
+        n_in = task.context_size
+        out["subtasks"][sid] = {
+            "task": st.task, "context_columns": task.context_columns(), "n_kernels": [n_k] * 5,
+            "W1": torch.randn(5, hidden, n_in, generator=gen, dtype=torch.float64),
+            "b1": torch.zeros(5, hidden, dtype=torch.float64),
+            "W2": 0.01 * torch.randn(5, n_k + 1, hidden, generator=gen, dtype=torch.float64),
+            "b2": torch.zeros(5, n_k + 1, dtype=torch.float64),
+            "x_mean": torch.as_tensor(ctx.mean(0)), "x_std": torch.as_tensor(ctx.std(0) + 1e-3),
+            "y_mean": y_mean, "y_std": torch.ones(5, n_k + 1, dtype=torch.float64),
+        }
+    return out
+
+
+DATASET = {"drink": 24, "pour": 16, "shap": 24}
+
+
+def prepare_root(root: Path, aoti: bool = False, rate_hz: float = 100.0) -> Path:
+    """Synthetic fit/train outputs and params in `root`, ready for the stage."""
+    data = make_dataset(DATASET, repetitions=1)
+    write_dataset(root, data)
+    (root / "data/models").mkdir(parents=True, exist_ok=True)
+    torch.save(fake_networks(data), root / "data/models/networks.pt")
+    params = yaml.safe_load((root / "params.yaml").read_text())
+    params["train"]["planner_rate_hz"] = rate_hz
+    params["export"]["aoti"] = aoti  # AOTInductor is exercised by tests/test_controller.py
+    params["export"]["workspace_margin_m"] = 0.05
+    # The synthetic goals and weights are not a human's: widen the limits so that plans are
+    # accepted here (the refusals are unit-tested in test_export.py / test_controller.py).
+    limits = params["limits"]
+    limits["mechanical_deg"] = {j: [-200.0, 200.0] for j in limits["mechanical_deg"]}
+    limits["velocity_deg_s"] = {j: 5000.0 for j in limits["velocity_deg_s"]}
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    (root / "reports").mkdir(exist_ok=True)
+    (root / "reports/evaluation.json").write_text(json.dumps({"success_pct": 97.5}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def stage_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = prepare_root(tmp_path_factory.mktemp("export-stage"))
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "export", "--params",
+                           str(root / "params.yaml"), "--root", str(root)],
+                          cwd=root, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return root
+
+
+def test_stage_writes_a_verified_artifact(stage_root: Path) -> None:
+    manifest = export.read_manifest(stage_root / "data/planner")
+    assert manifest["evaluation"] == {"success_pct": 97.5}
+    assert manifest["time_grid"]["rate_hz"] == 100.0
+    assert set(manifest["subtasks"]) == set(SUBTASKS)
+    assert len(manifest["training_data_sha256"]) == 64 and len(manifest["params_sha256"]) == 64
+    sums = (stage_root / "data/planner" / export.SUMS_FILE).read_text()
+    assert export.PT2_FILE in sums and export.MANIFEST_FILE in sums
+
+
+def test_stage_parity_report(stage_root: Path) -> None:
+    report = json.loads((stage_root / "reports/export.json").read_text())
+    parity = report["parity"]
+    assert parity["passed"] and parity["max_abs_q_rad"] <= 1e-6
+    assert parity["project_importable_in_child"] is False
+    # every evaluation position x GCA subject, each task's subtasks chained
+    data = make_dataset(DATASET, repetitions=1)
+    n_sub = {t: len(TASKS[t].subtasks) for t in TASKS}
+    per_task = data["eval_positions"].groupby("task").size()
+    expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * len(data["gca_subjects"])
+    assert parity["n_requests"] == expected
+    # Synthetic evaluation positions are random, so some lie outside the training hull + margin:
+    # those, and only those kinds of refusal, are expected (the next test checks which rows).
+    assert set(parity["refusals"]) <= {"object_outside_workspace"}
+
+
+def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> None:
+    from scipy.spatial import Delaunay
+
+    from pipeline.config import load_params
+    from pipeline.planner import build_planner, scene_points
+    from pipeline.stages import export as stage
+
+    params = load_params(stage_root / "params.yaml")
+    inputs = stage.load_inputs(stage_root)
+    planner = build_planner(inputs["basis"], inputs["networks"], inputs["scene"], 100.0)
+    frozen = export.load_planner(stage_root / "data/planner")
+    arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
+    rest = export.rest_postures(scene_points(inputs["scene"])["rest"],
+                                stage.rest_swivel(params, inputs["demos"]), arms)
+    n_checked = 0
+    for task_id, task in TASKS.items():
+        train = stage.task_contexts(inputs["train_positions"], task_id)
+        evals = stage.task_contexts(inputs["eval_positions"], task_id)
+        inside = np.ones(len(evals), dtype=bool)
+        for k in range(0, task.context_size, 3):  # objects on the table: hull in (x, y)
+            tri = Delaunay(train[:, k:k + 2])
+            inside &= tri.find_simplex(evals[:, k:k + 2]) >= 0
+        ids = [frozen.subtasks.index(s.id) for s in task.subtasks]
+        req = export.chained_requests(planner, ids, evals, arms, rest, chunk=10_000)
+        status = frozen(*req)[3].reshape(len(ids), len(evals), len(arms))
+        assert (status[:, inside] == 0).all(), f"{task_id}: an in-hull position is refused"
+        n_checked += int(inside.sum())
+    assert n_checked >= 6
+
+
+def test_stage_artifact_plans_like_the_pipeline(stage_root: Path) -> None:
+    frozen = export.load_planner(stage_root / "data/planner")
+    env = frozen.manifest["envelope"]
+    ctx = np.array(env["context_low"][0][:3]) + 0.06  # inside the drink box, past the margin
+    q0 = (np.array(env["start_low"][0]) + np.array(env["start_high"][0])) / 2
+    try:
+        plan = frozen.plan("1-1", ctx, [0.33, 0.30], q0)
+    except export.PlannerRefusal as exc:  # the box centre may be outside the hull: say why
+        pytest.fail(f"refused a central request: {exc}")
+    assert np.isfinite(plan.q[0, : plan.n_valid[0]]).all()
+    with pytest.raises(export.PlannerRefusal, match="arm_length_out_of_range"):
+        frozen.plan("1-1", ctx, [0.45, 0.30], q0)
+
+
+def test_stage_rerun_recording_verifies(stage_root: Path) -> None:
+    rrd = stage_root / "reports/rerun/export.rrd"
+    assert rrd.is_file() and rrd.stat().st_size > 0
+    rerun = Path(sys.executable).parent / "rerun"
+    proc = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_stage_rejects_bad_params(tmp_path: Path) -> None:
+    params = yaml.safe_load((Path(__file__).resolve().parents[1] / "params.yaml").read_text())
+    params["export"]["workspace_margin_m"] = -1.0
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "export", "--params",
+                           str(tmp_path / "params.yaml"), "--root", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "export.workspace_margin_m" in proc.stderr
