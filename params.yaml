@@ -45,9 +45,11 @@ sim:                         # simulated volunteer + rig (pipeline/sim, stage si
     fitts_b_s: 0.16
     target_width_m: 0.04
     duration_cv: 0.06
-    curvature: 0.06
-    endpoint_sd_m: 0.004
-    swivel_sd_deg: 3.0
+    curvature: 0.04          # upward bow of the hand path / reach distance
+    curvature_cv: 0.15       # repetition-to-repetition scatter of the bow
+    curvature_direction_sd_deg: 10.0
+    endpoint_sd_m: 0.003
+    swivel_sd_deg: 1.5
     swivel_grid: 181
     limit_margin_deg: 5.0
     still_s: 1.2
@@ -106,12 +108,13 @@ protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base 
   pour:
     offset_m: [-0.02, -0.07, 0.16]
     azimuth_deg: {lo: 16.0, hi: 24.0}
-    tilt_rad: {lo: 0.6, hi: 0.9}
+    tilt_rad: {lo: 0.6, hi: 0.9}   # drawn per position (what the glass needs) ...
+    tilt_sd_rad: 0.02              # ... plus this repetition scatter
   shap:
     move_azimuth_deg: {lo: 10.0, hi: 22.0}
     move_distance_m: {lo: -0.04, hi: 0.04}
   workspace:
-    distance_m: {lo: 0.41, hi: 0.53}
+    distance_m: {lo: 0.43, hi: 0.53}
     azimuth_deg: {lo: -32.0, hi: 16.0}
     eval_margin_m: 0.01
     eval_margin_deg: 2.0

@@ -25,7 +25,9 @@ class Motor(Section):
     fitts_b_s: float = Field(ge=0.0, le=1.0)
     target_width_m: float = Field(gt=0.0, le=0.2)
     duration_cv: float = Field(ge=0.0, le=0.3)  # trial-to-trial variation of movement time
-    curvature: float = Field(ge=0.0, le=0.2)  # max path deviation / distance
+    curvature: float = Field(ge=0.0, le=0.2)  # path deviation / distance (upward bow)
+    curvature_cv: float = Field(default=0.15, ge=0.0, le=1.0)  # repetition scatter of the bow
+    curvature_direction_sd_deg: float = Field(default=10.0, ge=0.0, le=90.0)  # about the chord
     endpoint_sd_m: float = Field(ge=0.0, le=0.02)  # reach end-point scatter
     swivel_sd_deg: float = Field(ge=0.0, le=15.0)  # per-trial posture offset on the swivel angle
     swivel_grid: int = Field(ge=16, le=2000)  # candidates in the 1-D swivel search

@@ -24,7 +24,7 @@ Models and sources
   repetition-to-repetition variation.
 * Palm: wPS from the palm constraint (eqs. 24-25, `kinematics.wps_for_palm`), palm per subtask
   from `pipeline.tasks`; at a palm change the two wPS solutions are blended with sigma(s). The
-  pour (2-2) pronates by the tilt beta (per trial, `protocol.pour.tilt_rad`), held while pouring
+  pour (2-2) pronates by the tilt beta (per position, `protocol.pour.tilt_rad`), held while pouring
   and undone in 2-3.
 * Pauses: grasp, release, drinking and pouring holds; a still `motor.still_s` >= 1 s at rest at
   the start and end of every trial (the pose the IMU alignment calibrates from).
@@ -202,13 +202,20 @@ def plan_trial(
         tilts.append(pour_tilt if sub.palm == "pour" else 0.0)
     via_arr = np.array(via)
     n = len(subtasks)
-    # Path curvature: a deviation orthogonal to the chord, random direction and size per reach.
+    # Path curvature: hand paths of one person bow consistently (Flash & Hogan 1985 report
+    # slightly curved, repeatable paths), so the deviation orthogonal to the chord points
+    # upwards (lifting over the table) in every repetition, with a small random part.
     chords = via_arr[1:] - via_arr[:-1]
     dist = np.linalg.norm(chords, axis=1)
-    t1, t2 = kin.tangent_basis(chords)
-    ang = rng.uniform(0.0, 2 * np.pi, n)
-    size = rng.uniform(0.3, 1.0, n) * motor.curvature * dist
-    curves = size[:, None] * (np.cos(ang)[:, None] * t1 + np.sin(ang)[:, None] * t2)
+    up = np.array([0.0, 0.0, 1.0]) - (chords @ [0.0, 0.0, 1.0])[:, None] * chords / np.maximum(
+        dist[:, None] ** 2, 1e-12)
+    up_norm = np.linalg.norm(up, axis=1, keepdims=True)
+    t1, _ = kin.tangent_basis(chords)
+    up = np.where(up_norm > 1e-6, up / np.maximum(up_norm, 1e-12), t1)
+    side = np.cross(chords / np.maximum(dist[:, None], 1e-12), up)
+    ang = rng.normal(0.0, motor.curvature_direction_sd_deg, n) * np.pi / 180.0
+    size = (1.0 + motor.curvature_cv * rng.standard_normal(n)) * motor.curvature * dist
+    curves = size[:, None] * (np.cos(ang)[:, None] * up + np.sin(ang)[:, None] * side)
     # Chords that pass close to the shoulder (glass -> mouth) would need more elbow flexion than
     # the NESM allows; people arc such paths outwards, so push the mid-point out to the distance
     # at which eFE sits 3 x `limit_margin_deg` below its upper limit.

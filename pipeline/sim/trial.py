@@ -111,7 +111,11 @@ def simulate_trial(
     """
     rng = np.random.default_rng([seed, 7, spec.trial_index])
     scene = Scene.from_params(protocol)
-    tilt = rng.uniform(protocol.pour.tilt_rad.lo, protocol.pour.tilt_rad.hi)
+    # The tilt a pour needs depends on where the glass stands (one draw per position); the
+    # repetitions scatter about it.
+    position_rng = np.random.default_rng([seed, 11, spec.position_index])
+    tilt = position_rng.uniform(protocol.pour.tilt_rad.lo, protocol.pour.tilt_rad.hi)
+    tilt += protocol.pour.tilt_sd_rad * rng.standard_normal()
     plan = plan_trial(spec.task, spec.targets, scene.head, spec.upper_arm, spec.forearm,
                       limits_rad, sim.motor, tilt, rng)
     check_plan(plan, limits_rad, f"trial {spec.trial_id}")

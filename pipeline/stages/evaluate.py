@@ -34,7 +34,7 @@ from pipeline import metrics as mt
 from pipeline import report
 from pipeline.config import load_params
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import build_planner
+from pipeline.planner import planner_from_params
 from pipeline.tasks import TASKS
 from pipeline.viz import attach_warnings, close_recording, open_recording
 
@@ -575,10 +575,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     root = Path(".")
     inputs = load_inputs(root)
-    tp = params.train
-    planner = build_planner(inputs["basis"], inputs["networks"], inputs["scene"],
-                            rate_hz=tp.planner_rate_hz, loops=tp.adaptation.loops,
-                            mode=tp.adaptation.mode, damping_m=tp.adaptation.damping_m)
+    planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"], params)
     ctx = Context(params, inputs, planner)
     log.info("rest swivel %.1f deg; bottle tip in hand %s m (%s); durations %s",
              np.rad2deg(ctx.rest_swivel), np.round(ctx.tip_in_hand, 4).tolist(), ctx.tip_info,

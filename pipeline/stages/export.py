@@ -32,7 +32,7 @@ from pipeline import export
 from pipeline import kinematics as kin
 from pipeline.config import load_params
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import build_planner, scene_points
+from pipeline.planner import planner_from_params, scene_points
 from pipeline.tasks import SUBTASKS, TASKS
 from pipeline.viz import attach_warnings, close_recording, log_scalars_over_time, open_recording
 
@@ -150,10 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
 
     inputs = load_inputs(root)
-    tp = params.train
-    planner = build_planner(inputs["basis"], inputs["networks"], inputs["scene"],
-                            tp.planner_rate_hz, tp.adaptation.loops, tp.adaptation.mode,
-                            tp.adaptation.damping_m).eval()
+    planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"],
+                                  params).eval()
     subtasks = list(planner.subtasks)
     log.info("planner: %d subtasks, %d samples at %.0f Hz", len(subtasks), planner.n_samples,
              planner.rate_hz)
