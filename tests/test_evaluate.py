@@ -149,7 +149,8 @@ def test_metrics_agree_with_the_per_position_table(evaluated):
             trials = rows.drop_duplicates("position_index")
             assert len(trials) == n
             entry = summary["ca"][task_id][method]
-            assert entry["success_rate"] == pytest.approx(100 * trials["success"].mean())
+            # evaluation.json rounds rates to 2 decimals
+            assert entry["success_rate"] == pytest.approx(100 * trials["success"].mean(), abs=0.006)
             first = {"drink": "1-1", "pour": "2-1", "shap": "3-1"}[task_id]
             assert entry[first]["position_err_mm_median"] == pytest.approx(
                 rows[rows["subtask"] == first]["position_err_mm"].median(), abs=1e-3)

@@ -341,3 +341,41 @@ def test_thirdparty_legacy_jointstate_bag_is_taken_when_configured_for_it(shared
                                          joint_names=names), [])
     assert rec.counts["joint_states"] == 1598
     assert rec.joints.fields["position"].shape == (1598 - rec.joints.n_duplicates, len(names))
+
+
+@pytest.mark.parametrize("field", ["quat", "gyro", "accel"])
+def test_inf_imu_sample_is_a_reason_with_its_time(tmp_path: Path, field: str,
+                                                  monkeypatch) -> None:
+    # Our writer refuses non-finite samples; a faulty logger does not: let this one through.
+    from pipeline.io import write
+
+    monkeypatch.setattr(write, "_check_rows", lambda *args, **kwargs: None)
+    log = _imu_log()
+    hand = log.streams["hand"]
+    arrays = {"quat": hand.orientation.copy(), "gyro": hand.angular_velocity.copy(),
+              "accel": hand.linear_acceleration.copy()}
+    arrays[field][120, 1] = np.inf
+    streams = dict(log.streams)
+    streams["hand"] = ImuSeries(hand.stamp_ns, hand.log_ns, arrays["quat"], arrays["gyro"],
+                                arrays["accel"], frame_id=hand.frame_id)
+    path = write_imu_mcap(tmp_path / "imu.mcap", ImuLog(streams), Topics())
+    with pytest.raises(RecordingError, match="NaN or inf") as exc:
+        read_imu(path, CFG)
+    assert exc.value.topic == "/imu/hand"
+    assert exc.value.time_ns == int(hand.stamp_ns[120])
+
+
+def test_imu_timestamps_going_backwards_are_a_reason(tmp_path: Path) -> None:
+    log = _imu_log()
+    fore = log.streams["forearm"]
+    stamp = fore.stamp_ns.copy()
+    stamp[150:] -= 400_000_000
+    streams = dict(log.streams)
+    streams["forearm"] = ImuSeries(stamp, fore.log_ns, fore.orientation, fore.angular_velocity,
+                                   fore.linear_acceleration,
+                                   fore.frame_id)
+    path = write_imu_mcap(tmp_path / "imu.mcap", ImuLog(streams), Topics())
+    with pytest.raises(RecordingError, match="backwards") as exc:
+        read_imu(path, CFG)
+    assert exc.value.topic == "/imu/forearm"
+    assert exc.value.time_ns == int(stamp[150])

@@ -7,6 +7,7 @@ bool, ``O`` string/object). `check_table` raises `SchemaError` naming the table 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import pandas as pd
 
@@ -81,3 +82,22 @@ def check_table(df: pd.DataFrame, schema: Mapping[str, str], what: str,
         bad = [c for c in floats if not np.all(np.isfinite(df[c].to_numpy(float)))]
         if bad:
             raise SchemaError(f"{what}: NaN/inf in {bad}")
+
+
+def read_parquet_table(path: Path, columns: list[str], error: type[Exception] = SchemaError,
+                       allow_empty: bool = True) -> pd.DataFrame:
+    """Read a stage input table, raising `error` naming the file when it is missing, unreadable,
+    lacks any of `columns`, or (unless `allow_empty`) has no rows."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: not found (run the upstream stages first)")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise error(f"{path}: cannot be read as Parquet: {exc}") from exc
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise error(f"{path}: missing columns {missing}")
+    if not allow_empty and df.empty:
+        raise error(f"{path}: no rows")
+    return df

@@ -33,6 +33,7 @@ from pipeline import kinematics as kin
 from pipeline import metrics as mt
 from pipeline import report
 from pipeline.config import load_params
+from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import planner_from_params
 from pipeline.tasks import TASKS
@@ -53,13 +54,7 @@ class EvaluateInputError(RuntimeError):
 
 
 def _read_parquet(path: Path, columns: list[str]) -> pd.DataFrame:
-    if not path.is_file():
-        raise EvaluateInputError(f"{path}: not found (run the upstream stages first)")
-    df = pd.read_parquet(path)
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise EvaluateInputError(f"{path}: missing columns {missing}")
-    return df
+    return read_parquet_table(path, columns, EvaluateInputError)
 
 
 def load_inputs(root: Path) -> dict:

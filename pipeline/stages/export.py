@@ -31,6 +31,7 @@ import torch
 from pipeline import export
 from pipeline import kinematics as kin
 from pipeline.config import load_params
+from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import planner_from_params, scene_points
 from pipeline.tasks import SUBTASKS, TASKS
@@ -49,13 +50,7 @@ class ExportParityError(RuntimeError):
 
 
 def _parquet(path: Path, columns: list[str]) -> pd.DataFrame:
-    if not path.is_file():
-        raise ExportInputError(f"{path}: not found (run the upstream stages first)")
-    df = pd.read_parquet(path)
-    missing = [c for c in columns if c not in df.columns]
-    if missing:
-        raise ExportInputError(f"{path}: missing columns {missing}")
-    return df
+    return read_parquet_table(path, columns, ExportInputError)
 
 
 def load_inputs(root: Path) -> dict[str, Any]:

@@ -24,6 +24,7 @@ import torch
 
 from pipeline import nn, split
 from pipeline.config import load_params
+from pipeline.io.schema import read_parquet_table
 from pipeline.kinematics import JOINTS
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import (
@@ -64,19 +65,8 @@ REQUIRED = {
 
 
 def read_table(path: Path, extra: list[str] | None = None) -> pd.DataFrame:
-    if not path.is_file():
-        raise TrainInputError(f"{path}: not found (run the upstream stage first)")
-    try:
-        df = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise TrainInputError(f"{path}: cannot be read as Parquet: {exc}") from exc
-    need = REQUIRED.get(path, []) + (extra or [])
-    missing = [c for c in need if c not in df.columns]
-    if missing:
-        raise TrainInputError(f"{path}: missing columns {missing}")
-    if df.empty:
-        raise TrainInputError(f"{path}: no rows")
-    return df
+    return read_parquet_table(path, REQUIRED.get(path, []) + (extra or []), TrainInputError,
+                              allow_empty=False)
 
 
 def read_scene(scene_dir: Path) -> dict[str, Any]:
