@@ -29,7 +29,7 @@ test: setup
 test-fast: setup
 	$(PY) -m pytest -n 2 --dist loadgroup -m "not e2e"
 
-bench: setup
+bench: repro
 	$(PY) -m benchmarks
 
 lint: setup

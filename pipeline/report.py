@@ -126,6 +126,11 @@ def summarise(ca_sub: pd.DataFrame, ca_trial: pd.DataFrame, gca_sub: pd.DataFram
                 "failures": _failure_counts(g_trial),
                 "failed_conditions": _condition_counts(g_trial),
             }
+            if "within_mechanical" in g_sub:
+                # What the frozen artifact would execute: it refuses any chain leaving the
+                # mechanical ranges, so this is reported beside eq. 36's success.
+                inside = g_sub.groupby(["subject_id", "position_index"])["within_mechanical"]
+                entry["within_mechanical_rate"] = _r(100.0 * inside.all().mean(), 2)
             for sid in SCORED:
                 rows = g_sub[g_sub["subtask"] == sid]
                 if len(rows):
