@@ -238,7 +238,7 @@ evaluate:                    # CA + GCA-sim, baselines, indices (paper 2.4, 2.6.
   ik_gain_orientation: 20.0  # K of eq. 26, palm rows [1/s]
   ik_max_condition: 1.0e+6   # cond(J_A) above this = singular (reported)
   swivel_deg: 30.0           # gamma fixed a priori (2.4.1); 0 elbow down, > 0 lateral
-  rest_swivel_deg: null      # gamma of the rest posture; null = median of the demonstrations
+  rest_posture_deg: null     # rest joints sAA..wPS [deg]; null = median demonstrated start
   pour_pronation_deg: 43.0   # baselines' 2-2 palm target: pronation from palm-left
   bottle_tip_in_hand_m: null # (x_H, y_H, z_H) [m]; null = calibrated from demonstrated pours
   thresholds:                # success, eq. 36 (paper 2.6.2.6)

@@ -343,16 +343,10 @@ class SafePlanner(nn.Module):
 # --------------------------------------------------------------------------------------------
 
 
-def rest_postures(rest_point: np.ndarray, swivel_rad: float, arms: np.ndarray) -> np.ndarray:
-    """Start joints (A, 5) of every task for arms (A, 2): swivel IK at the rest point, palm down.
-
-    The same posture `evaluate` starts its chains from.
-    """
-    from pipeline.kinematics import PALM_DOWN, inverse_kinematics_swivel
-
-    arms = np.asarray(arms, dtype=float)
-    target = np.broadcast_to(np.asarray(rest_point, dtype=float), (len(arms), 3))
-    return inverse_kinematics_swivel(target, swivel_rad, arms[:, 0], arms[:, 1], PALM_DOWN)
+def rest_postures(rest_q: np.ndarray, arms: np.ndarray) -> np.ndarray:
+    """Start joints (A, 5) of every task for arms (A, 2): the rest posture (5,) [rad] of
+    `pipeline.planner.rest_posture`, the same for every arm, as `evaluate` starts its chains."""
+    return np.tile(np.asarray(rest_q, dtype=float), (len(np.asarray(arms)), 1))
 
 
 def chained_requests(

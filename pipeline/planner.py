@@ -249,6 +249,7 @@ class Planner(torch.nn.Module):
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """Goals Q (B, 5) and weights (B, 5, N_max) after `loops` adaptation loops (Figure 5)."""
         goals, weights = self.networks(idx, context)
+        learnt = goals
         target = self.target(idx, context)
         shift = self.shift_input[idx][:, None]  # (B, 1)
         ctx = context
@@ -263,7 +264,8 @@ class Planner(torch.nn.Module):
                 weights = shift[..., None] * w_in + (1 - shift[..., None]) * weights
             else:
                 goals = corrected
-        return goals, weights
+        adapt = self.adapt[idx][:, None]
+        return adapt * goals + (1 - adapt) * learnt, weights
 
     def rollout(self, idx: torch.Tensor, q_start: torch.Tensor, goals: torch.Tensor,
                 weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -402,6 +404,7 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         "y_std": torch.ones(n, nj, n_out, dtype=DTYPE),
         "target_sel": torch.zeros(n, 3, CONTEXT_SIZE, dtype=DTYPE),
         "target_off": torch.zeros(n, 3, dtype=DTYPE),
+        "adapt": torch.ones(n, dtype=DTYPE),
         "shift_input": torch.zeros(n, dtype=DTYPE),
         "goal_mode": torch.zeros(n, nj, dtype=DTYPE),
         "amplitude": torch.zeros(n, nj, dtype=DTYPE),
@@ -427,6 +430,8 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         buf["target_sel"][i] = torch.as_tensor(sel)
         buf["target_off"][i] = torch.as_tensor(off)
         buf["shift_input"][i] = float(SUBTASKS[s].target not in ("mouth", "rest"))
+        # Rest is a joint posture (see `rest_posture`): its goal is not pulled to a wrist point.
+        buf["adapt"][i] = float(SUBTASKS[s].target != "rest")
         grid = np.arange(n_valid[i]) / (n_valid[i] - 1)  # s from 0 to 1 (t = τ)
         for j, (joint, maps) in enumerate(zip(JOINTS, rollout_maps_for(basis_df, s, grid),
                                               strict=True)):
@@ -543,6 +548,25 @@ def adaptation_errors(planner: Planner, eval_positions: pd.DataFrame, subjects: 
         planner.loops, planner.mode = saved[:2]
         planner.limits.copy_(saved[2])
     return pd.concat(rows, ignore_index=True)
+
+
+def rest_posture(demos: pd.DataFrame, fixed_deg: Sequence[float] | None = None) -> np.ndarray:
+    """The rest posture (5,) [rad] every task starts from and the rest subtasks return to.
+
+    Rest is a posture, not a point: a patient sits with the forearm on the table and the upper
+    arm hanging whatever the arm lengths, so the volunteer's demonstrated rest joints (the median
+    start of each task's first subtask, `demos` = ``data/fit/dmp.parquet``) serve every subject.
+    A fixed wrist point instead pushes long forearms into shoulder extension (sFE > 0, outside
+    the NESM's range). `fixed_deg` (params) overrides the demonstrations.
+    """
+    if fixed_deg is not None:
+        return np.deg2rad(np.asarray(fixed_deg, dtype=float))
+    firsts = [t.subtasks[0].id for t in TASKS.values()]
+    starts = demos[demos["subtask"].isin(firsts)].pivot_table(
+        index=["trial_id", "subtask"], columns="joint", values="q0")
+    if starts.empty:
+        raise PlannerError("no demonstrated task starts to take the rest posture from")
+    return np.median(starts[list(JOINTS)].to_numpy(float), axis=0)
 
 
 def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],

@@ -113,7 +113,7 @@ def evaluated(tmp_path_factory):
     raw["train"] = {**(raw.get("train") or {}), "planner_rate_hz": 200.0}
     raw["subject"].update({"upper_arm_m": VOLUNTEER[0], "forearm_m": VOLUNTEER[1]})
     raw["evaluate"].update({"rate_hz": 200.0, "timing_repeats": 3, "gca_subjects_per_batch": 2,
-                            "rest_swivel_deg": None, "bottle_tip_in_hand_m": None})
+                            "rest_posture_deg": None, "bottle_tip_in_hand_m": None})
     raw["rerun"]["sample_trials_per_task"] = 1
     (root / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
     _write_upstream(root, raw)
@@ -177,7 +177,10 @@ def test_stand_in_planner_reaches_its_targets(evaluated):
 
 def test_calibrations_come_from_the_demonstrations(evaluated):
     summary = json.loads((evaluated / "reports/evaluation.json").read_text())
-    assert summary["rest_swivel_deg"] == pytest.approx(np.rad2deg(DEMO_REST_SWIVEL), abs=1e-3)
+    geo = json.loads((evaluated / "data/raw/scene/scene.json").read_text())
+    rest_q = kin.inverse_kinematics_swivel(np.array(geo["rest"]), DEMO_REST_SWIVEL, *VOLUNTEER,
+                                           kin.PALM_DOWN)
+    assert summary["rest_posture_deg"] == pytest.approx(np.rad2deg(rest_q).tolist(), abs=1e-3)
     info = summary["bottle_tip_calibration"]
     assert info["source"] == "demonstrations"
     assert info["n_pours"] == 15

@@ -214,7 +214,7 @@ def test_limit_respecting_correction_keeps_goals_in_range_and_still_reduces_erro
                             rate_hz=50.0, limits_rad=limits)
     free = _planner(trained)
     checked = 0
-    for subtask in ("1-1", "1-4", "2-1", "3-3"):
+    for subtask in ("1-1", "1-2", "2-1", "3-1"):
         for arm in ((0.38, 0.38), (0.30, 0.38), (0.30, 0.30)):
             idx, ctx, arms, _ = _requests(planner, trained, subtask, arm)
             target = planner.target(idx, ctx)
@@ -246,3 +246,16 @@ def test_closed_form_spd_solve_matches_torch_linalg():
     b = torch.randn(64, 3, dtype=torch.float64, generator=gen)
     expected = torch.linalg.solve(a, b[..., None])[..., 0]
     assert torch.allclose(_solve_spd3(a, b), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_rest_subtasks_keep_the_learnt_rest_posture(trained):
+    """Rest is a joint posture: the rest subtasks' goals are the networks' own, for any arm."""
+    planner = _planner(trained)
+    rest_subtasks = [s for s in ("1-4", "2-4", "3-3") if s in planner.subtasks]
+    assert rest_subtasks
+    for subtask in rest_subtasks:
+        for arm in ((0.38, 0.38), (0.30, 0.30)):
+            idx, ctx, arms, _ = _requests(planner, trained, subtask, arm)
+            raw, _ = planner.networks(idx, ctx)
+            goals, _ = planner.adapted(idx, ctx, arms)
+            assert torch.equal(goals, raw)

@@ -52,7 +52,8 @@ class EvaluateParams(Section):
     swivel_deg: float = Field(default=30.0, ge=-180, le=180)
     # Swivel angle of the rest posture every task starts from [deg]; null: the median swivel of
     # the volunteer's demonstrated start postures (data/fit/dmp.parquet q0 of each first subtask).
-    rest_swivel_deg: float | None = Field(default=None, ge=-180, le=180)
+    # The rest posture sAA..wPS [deg]; null = the volunteer's demonstrated rest joints.
+    rest_posture_deg: tuple[float, float, float, float, float] | None = None
     # Baselines' palm target for pouring (2-2): pronation from palm-left towards palm-down [deg].
     pour_pronation_deg: float = Field(default=43.0, ge=0, le=90)
     # Bottle tip in the hand frame (x_H palm normal, y_H thumb side, z_H distal) [m] (eq. 33);

@@ -35,7 +35,7 @@ from pipeline import report
 from pipeline.config import load_params
 from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import planner_from_params
+from pipeline.planner import planner_from_params, rest_posture
 from pipeline.tasks import TASKS
 from pipeline.viz import attach_warnings, close_recording, open_recording
 
@@ -90,21 +90,13 @@ def load_inputs(root: Path) -> dict:
             "trials": trials}
 
 
-def rest_swivel(params, demos: pd.DataFrame | None) -> float:
-    """γ of the rest posture [rad]: params, else the median swivel of the volunteer's
-    demonstrated start postures (q0 of each task's first subtask)."""
-    ep = params.evaluate
-    if ep.rest_swivel_deg is not None:
-        return float(np.deg2rad(ep.rest_swivel_deg))
-    if demos is None:
-        raise EvaluateInputError("data/fit/dmp.parquet: not found, and evaluate.rest_swivel_deg "
+def rest_joints(params, demos: pd.DataFrame | None) -> np.ndarray:
+    """The rest posture (5,) [rad]: params, else the volunteer's demonstrated rest joints."""
+    fixed = params.evaluate.rest_posture_deg
+    if fixed is None and demos is None:
+        raise EvaluateInputError("data/fit/dmp.parquet: not found, and evaluate.rest_posture_deg "
                                  "is null (set it, or run `fit`)")
-    firsts = [t.subtasks[0].id for t in TASKS.values()]
-    starts = demos[demos["subtask"].isin(firsts)].pivot_table(
-        index=["trial_id", "subtask"], columns="joint", values="q0")
-    q0 = starts[list(kin.JOINTS)].to_numpy()
-    gamma = kin.swivel_angle(q0, params.subject.upper_arm_m, params.subject.forearm_m)
-    return float(np.median(gamma))
+    return rest_posture(demos, fixed)
 
 
 def bottle_tip(params, inputs: dict) -> tuple[np.ndarray, dict]:
@@ -198,11 +190,9 @@ def score_demonstrations(ctx: Context, inputs: dict) -> dict:
     return out
 
 
-def rest_posture(rest_point: np.ndarray, gamma: float, upper_arm: np.ndarray,
-                 forearm: np.ndarray) -> np.ndarray:
-    """The start configuration (B, 5) of every task: swivel IK at the rest point, palm down."""
-    target = np.broadcast_to(rest_point, (len(upper_arm), 3))
-    return kin.inverse_kinematics_swivel(target, gamma, upper_arm, forearm, kin.PALM_DOWN)
+def rest_starts(rest_q: np.ndarray, n: int) -> np.ndarray:
+    """The start configuration (n, 5) of every task: the rest posture."""
+    return np.tile(np.asarray(rest_q, float), (n, 1))
 
 
 def shared_map_rollout(planner, i: int, idx: torch.Tensor, ctx: torch.Tensor,
@@ -307,7 +297,7 @@ class Context:
             swivel=float(np.deg2rad(ep.swivel_deg)), physiological_rad=self.physiological)
         self.pour_pronation = float(np.deg2rad(ep.pour_pronation_deg))
         self.tip_in_hand, self.tip_info = bottle_tip(params, inputs)
-        self.rest_swivel = rest_swivel(params, inputs["demos"])
+        self.rest_q = rest_joints(params, inputs["demos"])
         self.durations = {
             s: (ep.duration_s if ep.duration_s is not None
                 else float(planner.tau[planner.subtasks.index(s)]))
@@ -327,7 +317,7 @@ class Context:
     def run(self, method: str, task_id: str, objects, upper_arm, forearm):
         """Plan and score one method on one task at B positions."""
         scenes = self.scenes(task_id, objects)
-        q_rest = rest_posture(self.geometry["rest"], self.rest_swivel, upper_arm, forearm)
+        q_rest = rest_starts(self.rest_q, len(upper_arm))
         plan = self.planner_for(method, task_id, objects, scenes, upper_arm, forearm)
         start = time.perf_counter()
         planned = mt.run_task_chain(task_id, plan, q_rest)
@@ -418,7 +408,7 @@ def cycle_times(ctx: Context) -> dict[str, dict[str, float]]:
     repeats = ctx.params.evaluate.timing_repeats
     out: dict[str, dict[str, float]] = {m: {} for m in METHODS}
     ua, fa = np.array([ca.upper_arm_m]), np.array([ca.forearm_m])
-    q_rest = rest_posture(ctx.geometry["rest"], ctx.rest_swivel, ua, fa)
+    q_rest = rest_starts(ctx.rest_q, len(ua))
     for sub_id in TIMED_SUBTASKS:
         task_id = {"1": "drink", "2": "pour", "3": "shap"}[sub_id[0]]
         objects = {o: p[:1] for o, p in task_objects(ctx.positions, task_id).items()}
@@ -572,8 +562,9 @@ def main(argv: list[str] | None = None) -> int:
     inputs = load_inputs(root)
     planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"], params)
     ctx = Context(params, inputs, planner)
-    log.info("rest swivel %.1f deg; bottle tip in hand %s m (%s); durations %s",
-             np.rad2deg(ctx.rest_swivel), np.round(ctx.tip_in_hand, 4).tolist(), ctx.tip_info,
+    log.info("rest posture %s deg; bottle tip in hand %s m (%s); durations %s",
+             np.round(np.rad2deg(ctx.rest_q), 2).tolist(), np.round(ctx.tip_in_hand, 4).tolist(),
+             ctx.tip_info,
              {k: round(v, 3) for k, v in ctx.durations.items()})
 
     phases: dict[str, float] = {"load_and_build": time.perf_counter() - started}
@@ -605,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
                                        zip(("x_H", "y_H", "z_H"), ctx.tip_in_hand, strict=True)}
     summary["bottle_tip_calibration"] = ctx.tip_info
     summary["demonstrations"] = score_demonstrations(ctx, inputs)
-    summary["rest_swivel_deg"] = round(float(np.rad2deg(ctx.rest_swivel)), 3)
+    summary["rest_posture_deg"] = [round(float(v), 3) for v in np.rad2deg(ctx.rest_q)]
     (reports / "evaluation.json").write_text(
         json.dumps(_finite(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
     report.positions_table(ca_sub, ca_trial).to_csv(reports / "eval_positions.csv", index=False)
@@ -625,7 +616,7 @@ def main(argv: list[str] | None = None) -> int:
         "plan_wall_time_s": {k: round(v, 3) for k, v in walls.items()},
         "n_ca_trials": len(ca_trial),
         "n_gca_trials": len(gca_trial),
-        "rest_swivel_deg": round(float(np.rad2deg(ctx.rest_swivel)), 3),
+        "rest_posture_deg": [round(float(v), 3) for v in np.rad2deg(ctx.rest_q)],
     }
     (reports / "evaluate.json").write_text(json.dumps(stage_info, indent=2) + "\n")
     log.info("evaluate done in %.1f s", stage_info["wall_time_s"])

@@ -33,7 +33,7 @@ from pipeline import kinematics as kin
 from pipeline.config import load_params
 from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import planner_from_params, scene_points
+from pipeline.planner import planner_from_params, rest_posture
 from pipeline.tasks import SUBTASKS, TASKS
 from pipeline.viz import attach_warnings, close_recording, log_scalars_over_time, open_recording
 
@@ -105,14 +105,9 @@ def demo_starts(demos: pd.DataFrame, subtask: str) -> np.ndarray:
     return wide[list(kin.JOINTS)].dropna().to_numpy(float)
 
 
-def rest_swivel(params, demos: pd.DataFrame) -> float:
-    """γ of the rest posture [rad], as `evaluate` chooses it (params, else the demos' median)."""
-    fixed = getattr(params.evaluate, "rest_swivel_deg", None)
-    if fixed is not None:
-        return float(np.deg2rad(fixed))
-    q0 = np.concatenate([demo_starts(demos, t.subtasks[0].id) for t in TASKS.values()])
-    gamma = kin.swivel_angle(q0, params.subject.upper_arm_m, params.subject.forearm_m)
-    return float(np.median(gamma))
+def rest_joints(params, demos: pd.DataFrame) -> np.ndarray:
+    """The rest posture (5,) [rad], as `evaluate` chooses it (params, else the demos')."""
+    return rest_posture(demos, params.evaluate.rest_posture_deg)
 
 
 def arm_range(params, subjects: pd.DataFrame) -> np.ndarray:
@@ -158,8 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     subjects = inputs["subjects"]
     gca_arms = subjects[["upper_arm_m", "forearm_m"]].to_numpy(float)
     envelope_arms = np.vstack([gca_arms, [params.subject.upper_arm_m, params.subject.forearm_m]])
-    points = scene_points(inputs["scene"])
-    swivel = rest_swivel(params, inputs["demos"])
+    rest_q = rest_joints(params, inputs["demos"])
     contexts, starts = [], []
     chained: dict[str, list[np.ndarray]] = {s: [] for s in subtasks}
     for task_id, task in TASKS.items():
@@ -169,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         ctx = task_contexts(inputs["train_positions"], task_id)
         req = export.chained_requests(planner, [subtasks.index(s) for s in ids], ctx,
                                       envelope_arms,
-                                      export.rest_postures(points["rest"], swivel, envelope_arms))
+                                      export.rest_postures(rest_q, envelope_arms))
         for s in ids:
             chained[s].append(req[3][req[0] == subtasks.index(s)].numpy())
     for s in subtasks:
@@ -217,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         parts.append(export.chained_requests(
             planner, [subtasks.index(s) for s in ids], ctx, gca_arms,
-            export.rest_postures(points["rest"], swivel, gca_arms)))
+            export.rest_postures(rest_q, gca_arms)))
     requests = tuple(torch.cat([p[k] for p in parts]) for k in range(4))
     parity = export.parity_fresh_process(out_dir / export.PT2_FILE, safe, requests,
                                          ep.parity_chunk, progress=_chunk_progress)
@@ -228,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("%d of %d evaluation x GCA requests are refused by the envelope: %s",
                     parity.n_refused, parity.n_rows, parity.refusals)
 
-    record(root, params, planner, frozen, inputs, subtasks, swivel)
+    record(root, params, planner, frozen, inputs, subtasks, rest_q)
     timing["total_s"] = time.perf_counter() - t0
     report = {
         "parity": {"max_abs_q_rad": parity.max_abs_q_rad,
@@ -329,7 +323,7 @@ def build_manifest(root: Path, params, planner, envelope: export.Envelope, input
 
 
 def record(root: Path, params, planner, frozen: export.FrozenPlanner, inputs: dict,
-           subtasks: list[str], swivel: float) -> None:
+           subtasks: list[str], rest_q: np.ndarray) -> None:
     """Rerun: per task, sample positions planned by the loaded artifact beside the pipeline."""
     ep = params.export
     if not params.rerun.enabled:
@@ -346,9 +340,8 @@ def record(root: Path, params, planner, frozen: export.FrozenPlanner, inputs: di
                          params.rerun.application_id)
     handler = attach_warnings(rec)
     try:
-        points = scene_points(inputs["scene"])
         arm = np.array([[params.subject.upper_arm_m, params.subject.forearm_m]])
-        rest = export.rest_postures(points["rest"], swivel, arm)
+        rest = export.rest_postures(rest_q, arm)
         for task_id, task in TASKS.items():
             ids = [s.id for s in task.subtasks if s.id in subtasks]
             ctx = task_contexts(inputs["eval_positions"], task_id)[: ep.rerun_positions_per_task]
