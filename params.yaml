@@ -50,7 +50,7 @@ sim:                         # simulated volunteer + rig (pipeline/sim, stage si
     curvature_direction_sd_deg: 10.0
     endpoint_sd_m: 0.003
     swivel_sd_deg: 1.5
-    swivel_grid: 181
+    swivel_grid: 721
     limit_margin_deg: 5.0
     still_s: 1.2
     grasp_pause_s: 0.35
@@ -115,7 +115,7 @@ protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base 
     move_distance_m: {lo: -0.04, hi: 0.04}
   workspace:
     distance_m: {lo: 0.43, hi: 0.53}
-    azimuth_deg: {lo: -32.0, hi: 16.0}
+    azimuth_deg: {lo: -18.0, hi: 18.0}   # lateral-near corner: Kim's optimum needs sFE > 0
     eval_margin_m: 0.01
     eval_margin_deg: 2.0
   train_counts: {drink: 41, pour: 15, shap: 25}

@@ -114,13 +114,17 @@ def test_palm_matches_the_task_at_the_targets() -> None:
     plan = _plan("drink", 10, 1)
     ends = np.array([m.end for m in plan.movements])
     q, _ = plan.evaluate(ends)
-    normal = kin.forward_kinematics(q, *ARMS).palm_normal
+    hand = kin.forward_kinematics(q, *ARMS).hand
     for k, sub in enumerate(TASKS["drink"].subtasks):
         target = palm_direction(sub.palm)
         # eqs. 24-25: wPS turns the palm as close to the target as the forearm allows
         assert q[k, 4] == pytest.approx(kin.wps_for_palm(q[k], target)), sub.id
-        if sub.target != "mouth":  # at the mouth the forearm points up: palm left only partly
-            assert normal[k] @ target > 0.9, sub.id  # palm left at the glass, down at rest
+        if sub.target == "mouth":  # at the mouth the forearm points up: palm left only partly
+            continue
+        if sub.palm == "left":  # the glass is held upright: thumb up within 15 deg
+            assert hand[k, 2, 1] > np.cos(np.deg2rad(15.0)), sub.id
+        else:  # palm down at rest
+            assert hand[k, :, 0] @ target > 0.9, sub.id
     pour = _plan("pour", 5, 2)
     m22 = next(m for m in pour.movements if m.subtask == "2-2")
     q_a, _ = pour.evaluate(np.array([m22.end]))

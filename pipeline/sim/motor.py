@@ -86,8 +86,10 @@ def best_swivel(
 ) -> np.ndarray:
     """Kim et al. swivel angle (P,) [rad] for wrist points (P, 3) with palm directions (P, 3).
 
-    Grid search over gamma in (-pi, pi]; candidates whose IK (wPS from the palm) leaves
-    `limits_rad` (5, 2) are excluded. Raises `MotorModelError` naming the point when none is left.
+    Grid search over gamma in (-pi, pi] for the maximum of the manipulability along the
+    wrist-to-head direction; where that posture leaves `limits_rad` (5, 2) (IK with wPS from the
+    palm), the nearest feasible gamma. Raises `MotorModelError` naming the point when no gamma
+    is feasible.
     """
     wrist = np.atleast_2d(wrist)
     palm = np.broadcast_to(palm, wrist.shape)
@@ -97,9 +99,15 @@ def best_swivel(
     q[..., 4] = kin.wps_for_palm(q, palm[:, None, :])
     ok = kin.within_limits(q, limits_rad)
     score = directional_manipulability(q, upper_arm, forearm, head - w)
-    score = np.where(ok, score, -np.inf)
-    best = np.argmax(score, axis=1)
-    bad = ~np.isfinite(score[np.arange(len(wrist)), best])
+    # Kim et al.'s optimum over the whole circle varies smoothly with the target; where the
+    # joint ranges exclude it, take the feasible angle nearest to it. (The maximum over the
+    # feasible set instead jumps between distant angles at neighbouring targets, and a posture
+    # that jumps is neither human nor learnable.)
+    optimum = grid[np.argmax(score, axis=1)]
+    distance = np.abs(np.angle(np.exp(1j * (grid[None, :] - optimum[:, None]))))
+    distance = np.where(ok, distance, np.inf)
+    best = np.argmin(distance, axis=1)
+    bad = ~np.isfinite(distance[np.arange(len(wrist)), best])
     if np.any(bad):
         i = int(np.argmax(bad))
         raise MotorModelError(
