@@ -267,6 +267,21 @@ class Planner(torch.nn.Module):
         adapt = self.adapt[idx][:, None]
         return adapt * goals + (1 - adapt) * learnt, weights
 
+    def plan_subtask(self, i: int, context: torch.Tensor, arm_lengths: torch.Tensor,
+                     q_start: torch.Tensor) -> torch.Tensor:
+        """`forward`'s q (B, T, 5) when every row plans subtask `i` (offline evaluation).
+
+        `forward` gathers each row's rollout maps (B x 5 x (N+2) x 2T floats), which dominates at
+        hundreds of rows; here all rows share subtask `i`'s map. Same numbers (a test holds it to
+        `forward` at 1e-12); not used by the exported graph, which plans one row at a time.
+        """
+        idx = torch.full((len(q_start),), i, dtype=torch.long)
+        goals, weights = self.adapted(idx, context, arm_lengths)
+        gm = self.goal_mode[i]
+        k = gm * (goals - q_start) + (1 - gm) * self.amplitude[i]  # eq. 2's scale factor
+        coeffs = torch.cat([q_start[..., None], goals[..., None], k[..., None] * weights], -1)
+        return torch.einsum("bjn,jnt->btj", coeffs, self.maps[i][..., : self.n_samples])
+
     def rollout(self, idx: torch.Tensor, q_start: torch.Tensor, goals: torch.Tensor,
                 weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """DMP rollout by the linear maps: q [rad], qd [rad/s], each (B, T, 5)."""

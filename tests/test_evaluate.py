@@ -214,7 +214,6 @@ def test_rrd_verifies(evaluated):
 
 def test_shared_map_rollout_equals_planner_forward(evaluated):
     from pipeline.planner import build_planner
-    from pipeline.stages.evaluate import shared_map_rollout
 
     scene = json.loads((evaluated / "data/raw/scene/scene.json").read_text())
     planner = build_planner(pd.read_parquet(evaluated / "data/fit/basis.parquet"),
@@ -228,5 +227,5 @@ def test_shared_map_rollout_equals_planner_forward(evaluated):
     for i in (0, 5, len(planner.subtasks) - 1):
         idx = torch.full((n,), i, dtype=torch.long)
         ref, _, _ = planner(idx, ctx, arm, q0)
-        fast = shared_map_rollout(planner, i, idx, ctx, arm, q0)
+        fast = planner.plan_subtask(i, ctx, arm, q0)
         torch.testing.assert_close(fast, ref, rtol=0.0, atol=1e-12)

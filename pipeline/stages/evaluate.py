@@ -46,7 +46,6 @@ TIMED_SUBTASKS = ("1-1", "2-1", "3-1")
 METHOD_COLOURS = {"dmp": (40, 160, 70), "ik_jacobian": (220, 60, 50), "ik_swivel": (50, 110, 220)}
 
 log = logging.getLogger(f"pipeline.{STAGE}")
-_PLANNER_CHUNK_BYTES = 128 * 2**20
 
 
 class EvaluateInputError(RuntimeError):
@@ -195,34 +194,6 @@ def rest_starts(rest_q: np.ndarray, n: int) -> np.ndarray:
     return np.tile(np.asarray(rest_q, float), (n, 1))
 
 
-def shared_map_rollout(planner, i: int, idx: torch.Tensor, ctx: torch.Tensor,
-                       arm: torch.Tensor, q0: torch.Tensor) -> torch.Tensor:
-    """`Planner.forward`'s q (B, T, 5) for a batch of one subtask `i`, with one rollout map."""
-    goals, weights = planner.adapted(idx, ctx, arm)
-    gm = planner.goal_mode[i]
-    k = gm * (goals - q0) + (1 - gm) * planner.amplitude[i]  # eq. 2's scale factor
-    coeffs = torch.cat([q0[..., None], goals[..., None], k[..., None] * weights], -1)
-    return torch.einsum("bjn,jnt->btj", coeffs, planner.maps[i][..., : planner.n_samples])
-
-
-_SHARED_OK: dict[tuple[int, int], bool] = {}
-
-
-def _shared_rollout_ok(planner, i: int, ctx, arm, q0) -> bool:
-    """Whether `shared_map_rollout` reproduces `planner.forward` (checked on 2 rows, cached)."""
-    key = (id(planner), i)
-    if key not in _SHARED_OK:
-        idx = torch.full((min(2, len(q0)),), i, dtype=torch.long)
-        rows = slice(0, len(idx))
-        ref, _, _ = planner(idx, ctx[rows], arm[rows], q0[rows])
-        fast = shared_map_rollout(planner, i, idx, ctx[rows], arm[rows], q0[rows])
-        _SHARED_OK[key] = bool(torch.allclose(ref, fast, rtol=0.0, atol=1e-10))
-        if not _SHARED_OK[key]:
-            log.warning("shared-map rollout differs from Planner.forward for subtask %s: "
-                        "using forward()", planner.subtasks[i])
-    return _SHARED_OK[key]
-
-
 def dmp_subtask_planner(planner, task_id: str, objects: dict[str, np.ndarray],
                         upper_arm: np.ndarray, forearm: np.ndarray) -> mt.SubtaskPlanner:
     """The runtime planner as a `metrics.SubtaskPlanner` for B positions of one task."""
@@ -233,35 +204,16 @@ def dmp_subtask_planner(planner, task_id: str, objects: dict[str, np.ndarray],
     ctx_t = torch.as_tensor(ctx, dtype=torch.float64)
     arm_t = torch.as_tensor(np.stack([upper_arm, forearm], -1), dtype=torch.float64)
 
-    # Planner.forward gathers the rollout maps per batch row (B x 5 x (N+2) x 2T floats, most of
-    # its time at B = 238); every row here is the same subtask, so the rollout can share one map.
-    # The shared-map path is checked against forward() once per subtask and used only if equal.
-    row_bytes = 8 * int(np.prod(planner.maps.shape[1:]))
-    chunk = max(1, _PLANNER_CHUNK_BYTES // row_bytes)
-
-    def forward(idx, ctx, arm, q0):
-        q_parts, n_parts = [], []
-        for lo in range(0, len(idx), chunk):
-            sl = slice(lo, lo + chunk)
-            q, _, n_valid = planner(idx[sl], ctx[sl], arm[sl], q0[sl])
-            q_parts.append(q)
-            n_parts.append(n_valid)
-        return torch.cat(q_parts), torch.cat(n_parts)
-
     def plan(subtask_id: str, q_start: np.ndarray) -> mt.PlannedSubtask:
         if subtask_id not in planner.subtasks:
             raise EvaluateInputError(f"data/models/networks.pt: no network for subtask "
                                      f"{subtask_id}")
         i = planner.subtasks.index(subtask_id)
-        idx = torch.full((n_pos,), i, dtype=torch.long)
         q0 = torch.as_tensor(q_start, dtype=torch.float64)
         with torch.no_grad():
-            if _shared_rollout_ok(planner, i, ctx_t, arm_t, q0):
-                q = shared_map_rollout(planner, i, idx, ctx_t, arm_t, q0)
-                n_valid = planner.n_valid[idx]
-            else:
-                q, n_valid = forward(idx, ctx_t, arm_t, q0)
-        return mt.PlannedSubtask(q=q.numpy(), n_valid=n_valid.numpy(),
+            q = planner.plan_subtask(i, ctx_t, arm_t, q0)
+        n_valid = np.full(n_pos, int(planner.n_valid[i]))
+        return mt.PlannedSubtask(q=q.numpy(), n_valid=n_valid,
                                  failure=np.full(n_pos, "", dtype=str))
 
     return plan
