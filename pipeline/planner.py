@@ -55,7 +55,7 @@ import torch
 
 from pipeline import dmp
 from pipeline.kinematics import JOINTS, forward_kinematics, link_rotations, within_limits
-from pipeline.tasks import SUBTASK_IDS, SUBTASKS, TASKS
+from pipeline.tasks import SUBTASK_IDS, SUBTASKS, TASKS, palm_direction
 
 if TYPE_CHECKING:
     from pipeline.nn import NetworkData
@@ -264,8 +264,23 @@ class Planner(torch.nn.Module):
                 weights = shift[..., None] * w_in + (1 - shift[..., None]) * weights
             else:
                 goals = corrected
+        if self.mode == "output" and self.loops > 0:
+            goals = self._palm_correction(idx, goals)
         adapt = self.adapt[idx][:, None]
         return adapt * goals + (1 - adapt) * learnt, weights
+
+    def _palm_correction(self, idx: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """wPS of the goal from the task's palm constraint (eqs 24-25) on the adapted NESM
+        joints, where the subtask has a fixed palm direction: the adaptation moved the arm,
+        so the demonstrated wPS no longer turns the palm where the task needs it. Kept in the
+        wPS range; subtasks without a fixed palm (pouring) keep the learnt wPS."""
+        nesm = torch.cat([goals[:, :4], torch.zeros_like(goals[:, :1])], -1)
+        r04 = link_rotations(nesm)[3]
+        d = self.palm_dir[idx]
+        wps = torch.atan2((r04[:, :, 0] * d).sum(-1), (r04[:, :, 1] * d).sum(-1))
+        wps = torch.minimum(torch.maximum(wps, self.limits[4, 0]), self.limits[4, 1])
+        fix = self.palm_fix[idx]
+        return torch.cat([goals[:, :4], (fix * wps + (1 - fix) * goals[:, 4])[:, None]], -1)
 
     def plan_subtask(self, i: int, context: torch.Tensor, arm_lengths: torch.Tensor,
                      q_start: torch.Tensor) -> torch.Tensor:
@@ -420,6 +435,8 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         "target_sel": torch.zeros(n, 3, CONTEXT_SIZE, dtype=DTYPE),
         "target_off": torch.zeros(n, 3, dtype=DTYPE),
         "adapt": torch.ones(n, dtype=DTYPE),
+        "palm_dir": torch.zeros(n, 3, dtype=DTYPE),
+        "palm_fix": torch.zeros(n, dtype=DTYPE),
         "shift_input": torch.zeros(n, dtype=DTYPE),
         "goal_mode": torch.zeros(n, nj, dtype=DTYPE),
         "amplitude": torch.zeros(n, nj, dtype=DTYPE),
@@ -447,6 +464,9 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         buf["shift_input"][i] = float(SUBTASKS[s].target not in ("mouth", "rest"))
         # Rest is a joint posture (see `rest_posture`): its goal is not pulled to a wrist point.
         buf["adapt"][i] = float(SUBTASKS[s].target != "rest")
+        if SUBTASKS[s].palm in ("left", "down"):
+            buf["palm_dir"][i] = torch.as_tensor(palm_direction(SUBTASKS[s].palm), dtype=DTYPE)
+            buf["palm_fix"][i] = 1.0
         grid = np.arange(n_valid[i]) / (n_valid[i] - 1)  # s from 0 to 1 (t = τ)
         for j, (joint, maps) in enumerate(zip(JOINTS, rollout_maps_for(basis_df, s, grid),
                                               strict=True)):

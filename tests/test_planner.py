@@ -147,7 +147,10 @@ def test_output_adaptation_reaches_the_target_for_other_arms(trained, arm):
         raw, _ = planner.networks(idx, ctx)
         assert torch.all(errors[1] < errors[0]) and torch.all(errors[2] <= errors[1] + 1e-12)
         assert float(errors[2].max()) < 0.010, (subtask, arm, errors[2].max())
-        np.testing.assert_allclose(goals[:, 4], raw[:, 4].detach(), atol=0)  # wPS unchanged
+        if subtask == "2-2":  # the pour keeps its learnt wPS (its tilt)
+            np.testing.assert_allclose(goals[:, 4], raw[:, 4].detach(), atol=0)
+        else:  # the others take eqs 24-25 on the adapted arm (see the palm-constraint test)
+            assert not torch.equal(goals[:, 4], raw[:, 4].detach())
         # The patient's wrist actually is at P_d: check with the numpy kinematics.
         p = wrist_position(goals.numpy(), arm[0], arm[1])
         assert np.max(np.linalg.norm(p - target.numpy(), axis=1)) < 0.010
@@ -159,7 +162,8 @@ def test_input_adaptation_shifts_only_object_targets(trained):
     idx, ctx, arms, _ = _requests(planner_in, trained, "1-2", (0.38, 0.36))  # mouth: fixed
     g_in, _ = planner_in.adapted(idx, ctx, arms)
     g_out, _ = planner_out.adapted(idx, ctx, arms)
-    torch.testing.assert_close(g_in, g_out)
+    # the NESM goals agree; the output mode also re-applies the palm constraint to wPS
+    torch.testing.assert_close(g_in[:, :4], g_out[:, :4])
     idx, ctx, arms, _ = _requests(planner_in, trained, "1-1", (0.38, 0.36))
     g_in, _ = planner_in.adapted(idx, ctx, arms)
     g_out, _ = planner_out.adapted(idx, ctx, arms)
@@ -259,3 +263,28 @@ def test_rest_subtasks_keep_the_learnt_rest_posture(trained):
             raw, _ = planner.networks(idx, ctx)
             goals, _ = planner.adapted(idx, ctx, arms)
             assert torch.equal(goals, raw)
+
+
+def test_adapted_goals_meet_the_palm_constraint(trained):
+    """After the output correction, a subtask with a fixed palm direction gets the wPS of eqs
+    24-25 on its adapted NESM joints (inside the wPS range); the pour keeps the learnt wPS."""
+    from pipeline.kinematics import wps_for_palm
+    from pipeline.tasks import SUBTASKS, palm_direction
+
+    planner = _planner(trained)
+    checked = 0
+    for subtask in ("1-1", "2-1", "2-2", "3-1"):
+        if subtask not in planner.subtasks:
+            continue
+        idx, ctx, arms, _ = _requests(planner, trained, subtask, (0.36, 0.32))
+        goals, _ = planner.adapted(idx, ctx, arms)
+        g = goals.detach().numpy()
+        if SUBTASKS[subtask].palm == "pour":
+            raw, _ = planner.networks(idx, ctx)
+            np.testing.assert_allclose(g[:, 4], raw[:, 4].detach().numpy(), atol=0)
+        else:
+            expected = np.clip(wps_for_palm(g, palm_direction(SUBTASKS[subtask].palm)),
+                               *planner.limits[4].numpy())
+            np.testing.assert_allclose(g[:, 4], expected, atol=1e-12)
+            checked += 1
+    assert checked >= 2
