@@ -604,6 +604,16 @@ def rest_posture(demos: pd.DataFrame, fixed_deg: Sequence[float] | None = None) 
     return np.median(starts[list(JOINTS)].to_numpy(float), axis=0)
 
 
+def rest_posture_from_params(params: Any, demos: pd.DataFrame | None) -> np.ndarray:
+    """The rest posture (5,) [rad] the stages (evaluate, export) start every task from:
+    ``evaluate.rest_posture_deg`` if set, else the volunteer's demonstrated rest joints."""
+    fixed = params.evaluate.rest_posture_deg
+    if fixed is None and demos is None:
+        raise PlannerError("data/fit/dmp.parquet: not found, and evaluate.rest_posture_deg is "
+                           "null (set it, or run `fit`)")
+    return rest_posture(demos, fixed)
+
+
 def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
                         scene: Mapping[str, Any], params: Any) -> Planner:
     """The one way the stages (train, evaluate, export) build the planner from validated params,

@@ -42,14 +42,14 @@ def artifact(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_cpp_reproduces_the_pipeline_planner(binary: Path, artifact: Path) -> None:  # noqa: F811
     from pipeline.config import load_params
-    from pipeline.planner import build_planner
+    from pipeline.planner import build_planner, rest_posture_from_params
     from pipeline.stages import export as stage
 
     params = load_params(artifact / "params.yaml")
     inputs = stage.load_inputs(artifact)
     planner = build_planner(inputs["basis"], inputs["networks"], inputs["scene"], 100.0)
     arms = np.array([[0.30, 0.375], [0.36, 0.31]])
-    rest = export.rest_postures(stage.rest_joints(params, inputs["demos"]), arms)
+    rest = export.rest_postures(rest_posture_from_params(params, inputs["demos"]), arms)
     frozen = export.load_planner(artifact / "data/planner")
     package = artifact / "data/planner" / export.AOTI_FILE
     checked = 0

@@ -113,7 +113,7 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
     from scipy.spatial import Delaunay
 
     from pipeline.config import load_params
-    from pipeline.planner import build_planner
+    from pipeline.planner import build_planner, rest_posture_from_params
     from pipeline.stages import export as stage
 
     params = load_params(stage_root / "params.yaml")
@@ -121,7 +121,7 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
     planner = build_planner(inputs["basis"], inputs["networks"], inputs["scene"], 100.0)
     frozen = export.load_planner(stage_root / "data/planner")
     arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
-    rest = export.rest_postures(stage.rest_joints(params, inputs["demos"]), arms)
+    rest = export.rest_postures(rest_posture_from_params(params, inputs["demos"]), arms)
     n_checked = 0
     for task_id, task in TASKS.items():
         train = stage.task_contexts(inputs["train_positions"], task_id)

@@ -35,7 +35,7 @@ from pipeline import report
 from pipeline.config import load_params
 from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import planner_from_params, rest_posture
+from pipeline.planner import planner_from_params, rest_posture_from_params
 from pipeline.tasks import TASKS
 from pipeline.viz import attach_warnings, close_recording, open_recording
 
@@ -87,15 +87,6 @@ def load_inputs(root: Path) -> dict:
     return {"scene": scene, "positions": positions, "subjects": subjects, "basis": basis,
             "demos": demos, "networks": networks, "train_positions": train_positions,
             "trials": trials}
-
-
-def rest_joints(params, demos: pd.DataFrame | None) -> np.ndarray:
-    """The rest posture (5,) [rad]: params, else the volunteer's demonstrated rest joints."""
-    fixed = params.evaluate.rest_posture_deg
-    if fixed is None and demos is None:
-        raise EvaluateInputError("data/fit/dmp.parquet: not found, and evaluate.rest_posture_deg "
-                                 "is null (set it, or run `fit`)")
-    return rest_posture(demos, fixed)
 
 
 def bottle_tip(params, inputs: dict) -> tuple[np.ndarray, dict]:
@@ -249,7 +240,7 @@ class Context:
             swivel=float(np.deg2rad(ep.swivel_deg)), physiological_rad=self.physiological)
         self.pour_pronation = float(np.deg2rad(ep.pour_pronation_deg))
         self.tip_in_hand, self.tip_info = bottle_tip(params, inputs)
-        self.rest_q = rest_joints(params, inputs["demos"])
+        self.rest_q = rest_posture_from_params(params, inputs["demos"])
         self.durations = {
             s: (ep.duration_s if ep.duration_s is not None
                 else float(planner.tau[planner.subtasks.index(s)]))

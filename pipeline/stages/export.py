@@ -33,7 +33,7 @@ from pipeline import kinematics as kin
 from pipeline.config import load_params
 from pipeline.io.schema import read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
-from pipeline.planner import planner_from_params, rest_posture
+from pipeline.planner import planner_from_params, rest_posture_from_params
 from pipeline.tasks import SUBTASKS, TASKS
 from pipeline.viz import attach_warnings, close_recording, log_scalars_over_time, open_recording
 
@@ -105,11 +105,6 @@ def demo_starts(demos: pd.DataFrame, subtask: str) -> np.ndarray:
     return wide[list(kin.JOINTS)].dropna().to_numpy(float)
 
 
-def rest_joints(params, demos: pd.DataFrame) -> np.ndarray:
-    """The rest posture (5,) [rad], as `evaluate` chooses it (params, else the demos')."""
-    return rest_posture(demos, params.evaluate.rest_posture_deg)
-
-
 def arm_range(params, subjects: pd.DataFrame) -> np.ndarray:
     """(2, 2) [m] rows upper arm, forearm: params, else the GCA range with the volunteer."""
     ep = params.export
@@ -153,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     subjects = inputs["subjects"]
     gca_arms = subjects[["upper_arm_m", "forearm_m"]].to_numpy(float)
     envelope_arms = np.vstack([gca_arms, [params.subject.upper_arm_m, params.subject.forearm_m]])
-    rest_q = rest_joints(params, inputs["demos"])
+    rest_q = rest_posture_from_params(params, inputs["demos"])
     contexts, starts = [], []
     chained: dict[str, list[np.ndarray]] = {s: [] for s in subtasks}
     for task_id, task in TASKS.items():
