@@ -15,12 +15,14 @@ No file paths live here: stage code passes directories in.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import subprocess
 import sys
 import tempfile
+import zipfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -431,18 +433,58 @@ def aoti_metadata(manifest_core: Mapping[str, Any]) -> dict[str, str]:
     return meta
 
 
+def _use_stack_allocating_wrapper() -> None:
+    """Make AOTInductor's CPU C++ wrapper the stack-allocating one for this process.
+
+    Inductor picks the wrapper class once, at its first compile in a process, from
+    ``aot_inductor.allow_stack_allocation``; a compile that ran earlier in the same process
+    (another test, a ``torch.compile``) would silently keep the heap-allocating class.
+    """
+    from torch._inductor.codegen import common
+    from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
+
+    common.init_backend_registration()
+    cpu = common.device_codegens["cpu"]
+    if cpu.cpp_wrapper_codegen is not CppWrapperCpuArrayRef:
+        common.device_codegens["cpu"] = dataclasses.replace(
+            cpu, cpp_wrapper_codegen=CppWrapperCpuArrayRef)
+
+
+def aoti_heap_buffers(package_path: Path) -> int:
+    """Tensors the AOTI package's generated wrapper allocates on the heap per call.
+
+    Counted in the wrapper source inside the package (``aoti_torch_empty_strided`` calls): with
+    stack allocation only the outputs remain.
+    """
+    with zipfile.ZipFile(package_path) as archive:
+        wrappers = [n for n in archive.namelist() if n.endswith(".wrapper.cpp")]
+        if not wrappers:
+            raise PlannerArtifactError(f"{package_path}: no generated wrapper source inside")
+        return sum(archive.read(n).decode().count("aoti_torch_empty_strided(") for n in wrappers)
+
+
 def compile_aoti(
     program: torch.export.ExportedProgram,
     package_path: Path,
     metadata: Mapping[str, str],
     compile_threads: int = 1,
 ) -> Path:
-    """AOTInductor package of `program` at `package_path` (C++-loadable, batch as exported)."""
+    """AOTInductor package of `program` at `package_path` (C++-loadable, batch as exported).
+
+    Intermediate buffers are stack-allocated (``aot_inductor.allow_stack_allocation``): at
+    batch 1 the planner's ~60 small intermediates otherwise cost a malloc and a TensorImpl each,
+    half of the cycle time (`benchmarks/bench_export.py`: 121 -> 60 µs from C++). Inductor
+    applies it only when the graph has no extern kernel (hence no matmul in the planner, see
+    `pipeline.planner._matvec`) and the intermediates fit in 100 KiB.
+    """
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", str(compile_threads))
-    configs = {"compile_threads": compile_threads, "aot_inductor.metadata": dict(metadata)}
-    out = torch._inductor.aoti_compile_and_package(
-        program, package_path=str(package_path), inductor_configs=configs
-    )
+    configs = {"compile_threads": compile_threads, "aot_inductor.metadata": dict(metadata),
+               "aot_inductor.allow_stack_allocation": True}
+    with torch._inductor.config.patch({"aot_inductor.allow_stack_allocation": True}):
+        _use_stack_allocating_wrapper()
+        out = torch._inductor.aoti_compile_and_package(
+            program, package_path=str(package_path), inductor_configs=configs
+        )
     return Path(out)
 
 

@@ -84,7 +84,18 @@ def _solve_spd3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     det = a00 * c00 + a01 * c01 + a02 * c02
     adj = torch.stack([torch.stack([c00, c01, c02], -1), torch.stack([c01, c11, c12], -1),
                        torch.stack([c02, c12, c22], -1)], -2)
-    return (adj @ b[..., None])[..., 0] / det[:, None]
+    return _matvec(adj, b) / det[:, None]
+
+
+def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """a v for (B, m, n) `a` and (B, n) `v` as a broadcast product and sum.
+
+    Not ``a @ v``: a matmul is an extern (BLAS) kernel in the AOTInductor graph, and a single
+    extern kernel turns off the stack allocation of every intermediate buffer (`pipeline.export
+    .compile_aoti`); the product and sum fuse into the generated kernel instead.
+    """
+    return (a * v[..., None, :]).sum(-1)
+
 
 class PlannerError(ValueError):
     """A planner that cannot be built, or a request it cannot answer."""
@@ -210,8 +221,9 @@ class Planner(torch.nn.Module):
 
     def _min_norm_step(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
         """Jᵀ(JJᵀ + λ²I)⁻¹ e (B, 4): the damped minimum-norm joint step for a wrist error."""
-        jjt = jac @ jac.transpose(1, 2) + (self.damping_m**2) * torch.eye(3, dtype=jac.dtype)
-        return (jac.transpose(1, 2) @ _solve_spd3(jjt, err)[..., None])[..., 0]
+        jjt = ((jac[:, :, None, :] * jac[:, None, :, :]).sum(-1)
+               + (self.damping_m**2) * torch.eye(3, dtype=jac.dtype))
+        return _matvec(jac.transpose(1, 2), _solve_spd3(jjt, err))
 
     def _output_correction(self, goals: torch.Tensor, err: torch.Tensor,
                            arm_lengths: torch.Tensor) -> torch.Tensor:
@@ -227,7 +239,7 @@ class Planner(torch.nn.Module):
         first = q4 + self._min_norm_step(jac, err)
         held = torch.minimum(torch.maximum(first, lo), hi)
         free = (held == first).to(goals.dtype)  # (B, 4)
-        residual = err - (jac @ (held - q4)[..., None])[..., 0]  # linearised error left
+        residual = err - _matvec(jac, held - q4)  # linearised error left
         second = held + self._min_norm_step(jac * free[:, None, :], residual)
         second = torch.minimum(torch.maximum(second, lo), hi)
         # The re-solve can be ill-conditioned (the free joints near a singular set) and a target

@@ -7,6 +7,7 @@ tests/test_export_stage.py and checks the C++ trajectories against the in-proces
 from __future__ import annotations
 
 import io
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -84,3 +85,12 @@ def test_cpp_refuses_outside_the_trained_arm_range(binary: Path, artifact: Path)
            torch.tensor([[0.45, 0.30]], dtype=torch.float64), torch.as_tensor(q0[None]))
     out = run(binary, artifact / "data/planner" / export.AOTI_FILE, args_of(row))
     assert out.returncode == 3 and "arm_length_out_of_range" in out.stderr
+
+
+def test_aoti_package_allocates_only_its_outputs(artifact: Path) -> None:
+    """The real planner compiles with stack-allocated intermediates: a matmul (an extern
+    kernel) slipping into `Planner.forward` turns that off and doubles the cycle time."""
+    report = json.loads((artifact / "reports/export.json").read_text())
+    package = artifact / "data/planner" / export.AOTI_FILE
+    assert export.aoti_heap_buffers(package) == report["aoti_heap_buffers_per_call"]
+    assert report["aoti_heap_buffers_per_call"] <= 4  # q, qd, n_valid, status

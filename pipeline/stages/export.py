@@ -189,7 +189,11 @@ def main(argv: list[str] | None = None) -> int:
                             out_dir / export.AOTI_FILE, export.aoti_metadata(manifest),
                             ep.compile_threads)
         timing["aoti_compile_s"] = time.perf_counter() - t2
+        heap_buffers = export.aoti_heap_buffers(out_dir / export.AOTI_FILE)
+        log.info("AOTI package: %d heap-allocated buffers per call (the 4 outputs when the "
+                 "intermediates are stack-allocated)", heap_buffers)
     else:
+        heap_buffers = None
         manifest["files"] = [export.PT2_FILE]
     manifest = export.write_artifact_files(out_dir, manifest)
     frozen = export.load_planner(out_dir)  # the checked loader, as a controller would
@@ -236,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
         "envelope": {"hull_facets_max": int(envelope.facet_normals.shape[1]),
                      "upper_arm_range_m": [envelope.arm_low[0], envelope.arm_high[0]],
                      "forearm_range_m": [envelope.arm_low[1], envelope.arm_high[1]]},
+        "aoti_heap_buffers_per_call": heap_buffers,
         "timing_s": timing,
     }
     reports = root / "reports"
