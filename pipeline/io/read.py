@@ -25,6 +25,7 @@ import numpy as np
 
 from pipeline.config.ingest import IngestParams
 from pipeline.io import bulk
+from pipeline.io.mcap_chunks import McapChunkError, read_channels
 
 NESM_FORMATS = ("ros1", "ros2_sqlite3", "ros2_mcap")
 
@@ -517,11 +518,19 @@ def _read_imu(path: Path, cfg: IngestParams, max_reorder_ns: int) -> ImuRecordin
                                      "cdr", topic)
         raws: dict[str, list[bytes]] = {t: [] for t in topics.values()}
         logs: dict[str, list[int]] = {t: [] for t in topics.values()}
-        # Stamps are sorted per stream later; file order avoids mcap's log-time heap.
-        for _, channel, message in reader.iter_messages(topics=list(topics.values()),
-                                                        log_time_order=False):
-            raws[channel.topic].append(message.data)
-            logs[channel.topic].append(message.log_time)
+        ids = {by_topic[t].id: t for t in topics.values()}
+        try:
+            chunked = read_channels(f, summary, ids, validate_crcs=True)
+        except McapChunkError as exc:
+            raise RecordingError(file, f"{exc}; {salvage_mcap(path)}") from None
+        if chunked is not None:
+            for cid, topic in ids.items():
+                raws[topic], logs[topic] = chunked[0][cid], chunked[1][cid]
+        else:  # not chunked: mcap's own reader; stamps are sorted per stream later
+            for _, channel, message in reader.iter_messages(topics=list(topics.values()),
+                                                            log_time_order=False):
+                raws[channel.topic].append(message.data)
+                logs[channel.topic].append(message.log_time)
         stats = summary.statistics.channel_message_counts
         counts = {t: len(v) for t, v in raws.items()}
         for topic in topics.values():
