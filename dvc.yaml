@@ -27,6 +27,7 @@ stages:
       - pipeline/stages/ingest.py
       - pipeline/io/read.py
       - pipeline/io/bulk.py
+      - pipeline/io/mcap_chunks.py
       - pipeline/io/trial.py
       - pipeline/io/schema.py
       - pipeline/imu.py
