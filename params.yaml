@@ -108,7 +108,7 @@ protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base 
   pour:
     offset_m: [-0.02, -0.07, 0.16]
     azimuth_deg: {lo: 16.0, hi: 24.0}
-    tilt_rad: {lo: 0.6, hi: 0.9}   # drawn per position (what the glass needs) ...
+    tilt_rad: {lo: 0.6, hi: 0.9}   # from the near to the far workspace edge (sim.trial.pour_tilt) ...
     tilt_sd_rad: 0.02              # ... plus this repetition scatter
   shap:
     move_azimuth_deg: {lo: 10.0, hi: 22.0}
@@ -210,7 +210,7 @@ fit:                         # DMP fit (pipeline/dmp.py): eqs 1-12
 train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3.2.3)
   hidden: 10                 # M sigmoid hidden neurons per network (Figure 4)
   init_scale: 0.5            # std of the initial weights (normalised inputs)
-  goal_weight: 1.0           # loss weight of the goal angle Q vs each DMP weight
+  goal_weight: 20.0          # loss weight of Q vs each of the N DMP weights: N = equal halves
   torch_threads: 1           # single-threaded solve: bit-identical, shares the CPU
   split: {train: 0.70, val: 0.15, test: 0.15, train_extremes: true, anchors: 0}   # grouped by (task, position)
   lm:                        # eqs 13-18, Nielsen/Lourakis damping update

@@ -117,3 +117,24 @@ def test_protocol_params_are_strict() -> None:
     raw["sim"]["motor"]["bogus"] = 1
     with pytest.raises(ValueError, match=r"sim\.motor\.bogus"):
         validate_params(raw)
+
+
+def test_pour_tilt_rises_with_the_glass_distance_from_edge_to_edge() -> None:
+    from pipeline.sim.trial import pour_tilt
+
+    proto = PARAMS.protocol
+    offset = np.asarray(proto.grasp_offset_m.glass, float)
+    direction = np.array([np.cos(0.2), np.sin(0.2), 0.0])
+
+    def glass_at(reach: float) -> np.ndarray:
+        # The glass whose wrist (grasp) target lies `reach` from the shoulder along `direction`.
+        target = direction * np.sqrt(reach**2 - offset[2] ** 2) + np.array([0, 0, offset[2]])
+        return target - offset
+
+    near, far = proto.workspace.distance_m.lo, proto.workspace.distance_m.hi
+    reaches = np.linspace(near, far, 7)
+    tilts = np.array([pour_tilt(glass_at(r), proto) for r in reaches])
+    assert tilts[0] == pytest.approx(proto.pour.tilt_rad.lo, abs=1e-9)
+    assert tilts[-1] == pytest.approx(proto.pour.tilt_rad.hi, abs=1e-9)
+    assert np.all(np.diff(tilts) > 0)
+    assert pour_tilt(glass_at(far + 0.2), proto) == pytest.approx(proto.pour.tilt_rad.hi)

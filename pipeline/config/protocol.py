@@ -49,7 +49,7 @@ class GraspOffsets(Section):
 class Pour(Section):
     offset_m: Vec3  # wrist at the pour point, relative to the glass
     azimuth_deg: Range  # the pour point lies this far medially (in azimuth) from the bottle target
-    tilt_rad: Range  # pronation about the forearm while pouring (per position, uniform)
+    tilt_rad: Range  # pronation while pouring: lo at the near, hi at the far workspace edge
     tilt_sd_rad: float = Field(default=0.02, ge=0.0, le=0.2)  # repetition scatter of the tilt
 
 

@@ -97,6 +97,24 @@ def object_poses(
     return out
 
 
+def pour_tilt(glass: np.ndarray | None, protocol: ProtocolParams) -> float:
+    """The pronation [rad] the demonstrator pours with, before repetition scatter.
+
+    It depends on where the glass stands, smoothly: from `pour.tilt_rad.lo` for a glass whose
+    wrist target lies at the near edge of the workspace to `.hi` at the far edge (a farther
+    pour is made with a more extended arm and a longer stream). A draw per position, as this
+    simulator once had, is a target no context-to-goal map can learn: the test positions'
+    wPS goal of 2-2 was then noise to the networks.
+    """
+    lo, hi = protocol.pour.tilt_rad.lo, protocol.pour.tilt_rad.hi
+    if glass is None:
+        return 0.5 * (lo + hi)
+    near, far = protocol.workspace.distance_m.lo, protocol.workspace.distance_m.hi
+    reach = float(np.linalg.norm(np.asarray(glass, float) + protocol.grasp_offset_m.glass))
+    u = float(np.clip((reach - near) / (far - near), 0.0, 1.0))
+    return lo + u * (hi - lo)
+
+
 def simulate_trial(
     spec: TrialSpec,
     sim: SimParams,
@@ -111,10 +129,7 @@ def simulate_trial(
     """
     rng = np.random.default_rng([seed, 7, spec.trial_index])
     scene = Scene.from_params(protocol)
-    # The tilt a pour needs depends on where the glass stands (one draw per position); the
-    # repetitions scatter about it.
-    position_rng = np.random.default_rng([seed, 11, spec.position_index])
-    tilt = position_rng.uniform(protocol.pour.tilt_rad.lo, protocol.pour.tilt_rad.hi)
+    tilt = pour_tilt(spec.objects.get("glass"), protocol)
     tilt += protocol.pour.tilt_sd_rad * rng.standard_normal()
     plan = plan_trial(spec.task, spec.targets, scene.head, spec.upper_arm, spec.forearm,
                       limits_rad, sim.motor, tilt, rng)
