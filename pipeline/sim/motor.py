@@ -24,8 +24,8 @@ Models and sources
   repetition-to-repetition variation.
 * Palm: wPS from the palm constraint (eqs. 24-25, `kinematics.wps_for_palm`), palm per subtask
   from `pipeline.tasks`; at a palm change the two wPS solutions are blended with sigma(s). The
-  pour (2-2) pronates by the tilt beta (`trial.pour_tilt`: from the glass position), held while pouring
-  and undone in 2-3.
+  pour (2-2) pronates by the tilt beta (`trial.pour_tilt`, from the glass position), held while
+  pouring and undone in 2-3.
 * Pauses: grasp, release, drinking and pouring holds; a still `motor.still_s` >= 1 s at rest at
   the start and end of every trial (the pose the IMU alignment calibrates from).
 """
