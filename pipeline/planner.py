@@ -379,6 +379,18 @@ def _basis_row(basis_df: pd.DataFrame, subtask: str, joint: str) -> pd.Series:
     return rows.iloc[0]
 
 
+def planner_input_slots(subtask: str, columns: Sequence[str] | None = None) -> list[int]:
+    """Where the network inputs `columns` of `subtask` (default `Subtask.input_columns()`) sit
+    in the planner's context vector (its task's `context_columns()` order)."""
+    task_cols = TASKS[SUBTASKS[subtask].task].context_columns()
+    columns = list(SUBTASKS[subtask].input_columns() if columns is None else columns)
+    missing = [c for c in columns if c not in task_cols]
+    if missing:
+        raise PlannerError(f"subtask {subtask}: inputs {missing} are not in its task's context "
+                           f"{task_cols}")
+    return [task_cols.index(c) for c in columns]
+
+
 def rollout_maps_for(basis_df: pd.DataFrame, subtask: str, s: np.ndarray
                      ) -> list[dmp.RolloutMaps]:
     """`pipeline.dmp` rollout maps of each joint of `subtask` on the normalised grid `s`.
@@ -460,14 +472,19 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
     }
     for i, s in enumerate(subtasks):
         net = nets[s]
-        n_in = int(net["W1"].shape[2])
+        slots = planner_input_slots(s, net.get("context_columns"))
+        if len(slots) != int(net["W1"].shape[2]):
+            raise PlannerError(f"networks of {s}: {int(net['W1'].shape[2])} inputs but "
+                               f"context_columns {net.get('context_columns')}")
         o = int(net["W2"].shape[1])
-        buf["W1"][i, :, :, :n_in] = net["W1"]
+        # A subtask's inputs sit at their place in the task's context; the other entries meet
+        # zero input weights (and unit scaling), so the network ignores them.
+        buf["W1"][i, :, :, slots] = net["W1"]
         buf["b1"][i] = net["b1"]
         buf["W2"][i, :, :o] = net["W2"]
         buf["b2"][i, :, :o] = net["b2"]
-        buf["x_mean"][i, :n_in] = net["x_mean"]
-        buf["x_std"][i, :n_in] = net["x_std"]
+        buf["x_mean"][i, slots] = net["x_mean"]
+        buf["x_std"][i, slots] = net["x_std"]
         buf["y_mean"][i, :, :o] = net["y_mean"]
         buf["y_std"][i, :, :o] = net["y_std"]
         sel, off = target_map(s, points)

@@ -22,6 +22,13 @@ class Subtask:
     target: str  # object name, or "mouth" | "rest" | "pour_point"
     palm: str  # "left" | "down" | "pour" (pronated by the pouring tilt)
     scored: bool  # position/orientation error measured here (paper 2.6.2.4)
+    # Network inputs: the objects whose positions fix where the subtask starts and ends (the
+    # paper feeds each network "the Cartesian target positions to be reached"; a subtask that
+    # starts at one object and ends at another needs both). A subsequence of the task's objects.
+    inputs: tuple[str, ...] = ()
+
+    def input_columns(self) -> list[str]:
+        return [f"{o}_{a}" for o in self.inputs for a in "xyz"]
 
 
 @dataclass(frozen=True)
@@ -45,12 +52,14 @@ TASKS: dict[str, Task] = {
         1,
         ("glass",),
         (
-            Subtask("1-1", "drink", "reach the glass", "glass", "left", True),
-            Subtask("1-2", "drink", "reach the mouth", "mouth", "left", False),
+            Subtask("1-1", "drink", "reach the glass", "glass", "left", True, ("glass",)),
+            Subtask("1-2", "drink", "reach the mouth", "mouth", "left", False, ("glass",)),
             Subtask(
-                "1-3", "drink", "reach the table for releasing the glass", "glass", "left", False
+                "1-3", "drink", "reach the table for releasing the glass", "glass", "left", False,
+                ("glass",),
             ),
-            Subtask("1-4", "drink", "go back to the rest position", "rest", "down", False),
+            Subtask("1-4", "drink", "go back to the rest position", "rest", "down", False,
+                    ("glass",)),
         ),
     ),
     "pour": Task(
@@ -58,12 +67,15 @@ TASKS: dict[str, Task] = {
         2,
         ("bottle", "glass"),
         (
-            Subtask("2-1", "pour", "reach the bottle", "bottle", "left", True),
-            Subtask("2-2", "pour", "pour the water into the glass", "pour_point", "pour", True),
+            Subtask("2-1", "pour", "reach the bottle", "bottle", "left", True, ("bottle",)),
+            Subtask("2-2", "pour", "pour the water into the glass", "pour_point", "pour", True,
+                    ("bottle", "glass")),
             Subtask(
-                "2-3", "pour", "reach the table for releasing the bottle", "bottle", "left", False
+                "2-3", "pour", "reach the table for releasing the bottle", "bottle", "left", False,
+                ("bottle", "glass"),
             ),
-            Subtask("2-4", "pour", "go back to the rest position", "rest", "down", False),
+            Subtask("2-4", "pour", "go back to the rest position", "rest", "down", False,
+                    ("bottle",)),
         ),
     ),
     "shap": Task(
@@ -71,14 +83,28 @@ TASKS: dict[str, Task] = {
         3,
         ("sphere", "target"),
         (
-            Subtask("3-1", "shap", "reach the sphere", "sphere", "down", True),
-            Subtask("3-2", "shap", "move the sphere to another position", "target", "down", True),
-            Subtask("3-3", "shap", "go back to the rest position", "rest", "down", False),
+            Subtask("3-1", "shap", "reach the sphere", "sphere", "down", True, ("sphere",)),
+            Subtask("3-2", "shap", "move the sphere to another position", "target", "down", True,
+                    ("sphere", "target")),
+            Subtask("3-3", "shap", "go back to the rest position", "rest", "down", False,
+                    ("target",)),
         ),
     ),
 }
 
 SUBTASKS: dict[str, Subtask] = {s.id: s for t in TASKS.values() for s in t.subtasks}
+
+
+def _check_inputs() -> None:
+    """Every subtask has inputs, in its task's context order (the planner places them so)."""
+    for sub in SUBTASKS.values():
+        order = TASKS[sub.task].objects
+        if not sub.inputs or tuple(o for o in order if o in sub.inputs) != sub.inputs:
+            raise ValueError(f"subtask {sub.id}: inputs {sub.inputs} are not a subsequence of "
+                             f"task {sub.task}'s objects {order}")
+
+
+_check_inputs()
 SUBTASK_IDS: tuple[str, ...] = tuple(SUBTASKS)
 OBJECTS: tuple[str, ...] = ("glass", "bottle", "sphere", "target")
 

@@ -16,6 +16,7 @@ from pipeline.kinematics import JOINTS, geometric_jacobian, wrist_position
 from pipeline.planner import (
     PlannerError,
     build_planner,
+    planner_input_slots,
     scene_points,
     target_map,
     wrist_position_jacobian,
@@ -105,8 +106,8 @@ def test_planner_equals_networks_plus_dmp_rollout(trained, subtask):
     with torch.no_grad():
         q, qd, n_valid = planner(idx, ctx, arms, q0)
     net = trained["networks"]["subtasks"][subtask]
-    n_in = net["W1"].shape[2]
-    x = (ctx[:, :n_in] - net["x_mean"]) / net["x_std"]
+    slots = planner_input_slots(subtask, net["context_columns"])
+    x = (ctx[:, slots] - net["x_mean"]) / net["x_std"]
     nets = nn.Nets(net["W1"], net["b1"], net["W2"], net["b2"])
     y = nn.forward(nets, x.expand(5, -1, -1)) * net["y_std"][:, None] + net["y_mean"][:, None]
     goals, weights = y[..., 0].T.numpy(), y[..., 1:].permute(1, 0, 2).numpy()  # (B,5), (B,5,N)
@@ -288,3 +289,25 @@ def test_adapted_goals_meet_the_palm_constraint(trained):
             np.testing.assert_allclose(g[:, 4], expected, atol=1e-12)
             checked += 1
     assert checked >= 2
+
+
+@pytest.mark.parametrize("subtask", ["3-1", "2-1", "3-3"])
+def test_context_entries_a_subtask_does_not_use_change_nothing(trained, subtask):
+    """A network sees only its `Subtask.inputs`; the rest of the task context is ignored."""
+    planner = _planner(trained, loops=0)
+    idx, ctx, _, _ = _requests(planner, trained, subtask)
+    task = TASKS[SUBTASKS[subtask].task]
+    unused = [k for k, c in enumerate(task.context_columns())
+              if c not in SUBTASKS[subtask].input_columns()]
+    assert unused  # the case is a real one: the task has an object this subtask ignores
+    moved = ctx.clone()
+    moved[:, unused] += 0.05
+    with torch.no_grad():
+        g0, w0 = planner.networks(idx, ctx)
+        g1, w1 = planner.networks(idx, moved)
+        used = [k for k in range(6) if k not in unused][:1]
+        shifted = ctx.clone()
+        shifted[:, used] += 0.05
+        g2, _ = planner.networks(idx, shifted)
+    assert torch.equal(g0, g1) and torch.equal(w0, w1)
+    assert (g2 - g0).abs().max() > 1e-6  # while its own inputs do move it

@@ -73,6 +73,9 @@ def test_networks_file_follows_the_contract(run):
                                       "glass_z"]
     assert one["W1"].shape == (5, 6, 6) and one["W2"].shape == (5, 9, 6)
     assert one["W1"].dtype == torch.float64
+    # Inputs per subtask (`Subtask.inputs`): reaching the sphere from rest sees only the sphere.
+    assert nets["subtasks"]["3-1"]["context_columns"] == ["sphere_x", "sphere_y", "sphere_z"]
+    assert nets["subtasks"]["3-1"]["W1"].shape[2] == 3
     for key in ("b1", "b2", "x_mean", "x_std", "y_mean", "y_std"):
         assert torch.isfinite(one[key]).all()
 

@@ -31,6 +31,7 @@ from pipeline.planner import (
     NETWORKS_FORMAT,
     adaptation_errors,
     planner_from_params,
+    planner_input_slots,
     rollout_maps_for,
     trajectory_errors,
 )
@@ -80,7 +81,8 @@ def read_scene(scene_dir: Path) -> dict[str, Any]:
 
 
 def context_columns() -> dict[str, list[str]]:
-    return {s: TASKS[SUBTASKS[s].task].context_columns() for s in SUBTASK_IDS}
+    """Network inputs per subtask: its `Subtask.inputs` objects' positions."""
+    return {s: SUBTASKS[s].input_columns() for s in SUBTASK_IDS}
 
 
 def _stats_deg(values: np.ndarray) -> dict[str, float]:
@@ -188,7 +190,7 @@ def networks_payload(data: nn.NetworkData, nets: nn.Nets, scaling: nn.Scaling, h
         n_out = max(data.n_out[k] for k in ks)
         out["subtasks"][subtask] = {
             "task": SUBTASKS[subtask].task,
-            "context_columns": TASKS[SUBTASKS[subtask].task].context_columns(),
+            "context_columns": SUBTASKS[subtask].input_columns(),
             "n_kernels": [data.n_out[k] - 1 for k in ks],
             "W1": nets.W1[ks][:, :, :n_in].clone(),
             "b1": nets.b1[ks].clone(),
@@ -288,8 +290,9 @@ def main(argv: list[str] | None = None) -> int:
         sel = test_mask[k] > 0
         if not sel.any():
             continue
-        ctx = torch.zeros(int(sel.sum()), 6, dtype=nn.DTYPE)
-        ctx[:, : data.n_in[k]] = data.x[k, sel, : data.n_in[k]]
+        ctx = torch.zeros(int(sel.sum()), 6, dtype=nn.DTYPE)  # the task's context vector
+        slots = planner_input_slots(subtask)
+        ctx[:, slots] = data.x[k, sel, : len(slots)]
         idx = torch.full((len(ctx),), planner.subtasks.index(subtask), dtype=torch.long)
         with torch.no_grad():
             goals, _ = planner.networks(idx, ctx)
