@@ -220,6 +220,7 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
     mu_init: 1.0e-3          # mu0 = mu_init * max diag(J^T J)
     patience: 25             # early stop: accepted steps without a better validation loss
     restarts: 3              # seeded restarts, best on validation kept
+    weight_decay: 0.0        # ridge on every parameter (0: plain least squares, the paper's)
   adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
   planner_rate_hz: 1000.0    # controller grid of the runtime planner
   adaptation:                # anthropometry adaptation (Figure 5)

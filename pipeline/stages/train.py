@@ -259,11 +259,11 @@ def main(argv: list[str] | None = None) -> int:
 
     lm = nn.train_lm(problems[0], problems[1], p.hidden, params.seed, p.lm.restarts,
                      p.lm.max_iter, p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience,
-                     p.init_scale)
+                     p.init_scale, p.lm.weight_decay)
     log.info("LM: %.2f s, mean val MSE %.3g", lm.wall_s, float(lm.val_mse.mean()))
     lm_single = nn.train_lm(problems[0], problems[1], p.hidden, params.seed, 1,
                             p.lm.max_iter, p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init,
-                            p.lm.patience, p.init_scale)
+                            p.lm.patience, p.init_scale, p.lm.weight_decay)
     adam = nn.train_adam(problems[0], problems[1], p.hidden, params.seed, p.adam.lr,
                          p.adam.max_epochs, p.adam.patience, p.init_scale)
     log.info("Adam: %.2f s, mean val MSE %.3g", adam.wall_s, float(adam.val_mse.mean()))
