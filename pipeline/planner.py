@@ -472,8 +472,12 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
     }
     for i, s in enumerate(subtasks):
         net = nets[s]
-        slots = planner_input_slots(s, net.get("context_columns"))
-        if len(slots) != int(net["W1"].shape[2]):
+        n_in = int(net["W1"].shape[2])
+        # A payload that does not name its columns feeds the first n_in of the task context
+        # (what every subtask was given before `Subtask.inputs`).
+        columns = net.get("context_columns") or TASKS[SUBTASKS[s].task].context_columns()[:n_in]
+        slots = planner_input_slots(s, columns)
+        if len(slots) != n_in:
             raise PlannerError(f"networks of {s}: {int(net['W1'].shape[2])} inputs but "
                                f"context_columns {net.get('context_columns')}")
         o = int(net["W2"].shape[1])
