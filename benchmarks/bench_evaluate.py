@@ -8,6 +8,7 @@ import json
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -92,10 +93,19 @@ def _planner_cycle() -> dict:
 def _stage() -> dict:
     if not Path("data/models/networks.pt").is_file():
         return {"stage": "skipped: no trained planner"}
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pipeline", "evaluate"], capture_output=True,
-                          text=True)
-    wall = time.perf_counter() - start
+    # The stage runs in a scratch directory that sees the workspace's data/ and params.yaml: it
+    # writes only under reports/, so the workspace's reports (and dvc status) stay as they are.
+    with tempfile.TemporaryDirectory(prefix="exo-lbd-bench-evaluate-") as scratch:
+        work = Path(scratch)
+        (work / "data").symlink_to(Path("data").resolve())
+        (work / "params.yaml").symlink_to(Path("params.yaml").resolve())
+        start = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "pipeline", "evaluate"], capture_output=True,
+                              text=True, cwd=work)
+        wall = time.perf_counter() - start
+        written = (work / "reports/evaluation.json").is_file()
+    if proc.returncode == 0 and not written:
+        raise RuntimeError("evaluate ran but wrote no reports/evaluation.json in its directory")
     if proc.returncode != 0:
         raise RuntimeError(f"evaluate failed: {proc.stderr[-2000:]}")
     peak_kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
