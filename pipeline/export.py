@@ -480,11 +480,10 @@ def compile_aoti(
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", str(compile_threads))
     configs = {"compile_threads": compile_threads, "aot_inductor.metadata": dict(metadata),
                "aot_inductor.allow_stack_allocation": True}
-    with torch._inductor.config.patch({"aot_inductor.allow_stack_allocation": True}):
-        _use_stack_allocating_wrapper()
-        out = torch._inductor.aoti_compile_and_package(
-            program, package_path=str(package_path), inductor_configs=configs
-        )
+    _use_stack_allocating_wrapper()
+    out = torch._inductor.aoti_compile_and_package(
+        program, package_path=str(package_path), inductor_configs=configs
+    )
     return Path(out)
 
 

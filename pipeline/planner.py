@@ -55,7 +55,7 @@ import torch
 
 from pipeline import dmp
 from pipeline.kinematics import JOINTS, forward_kinematics, link_rotations, within_limits
-from pipeline.tasks import SUBTASK_IDS, SUBTASKS, TASKS, palm_direction
+from pipeline.tasks import OBJECTS, SUBTASK_IDS, SUBTASKS, TASKS, palm_direction
 
 if TYPE_CHECKING:
     from pipeline.nn import NetworkData
@@ -145,7 +145,7 @@ def scene_points(scene: Mapping[str, Any]) -> dict[str, np.ndarray]:
 
     out = {"mouth": vec(get("mouth"), "mouth"), "rest": vec(get("rest"), "rest"),
            "pour_offset": vec(get("pour_offset"), "pour_offset")}
-    for obj in ("glass", "bottle", "sphere", "target"):
+    for obj in OBJECTS:
         out[f"grasp_{obj}"] = vec(get(f"grasp_offset.{obj}"), f"grasp_offset.{obj}")
     return out
 

@@ -107,6 +107,7 @@ def _check_inputs() -> None:
 _check_inputs()
 SUBTASK_IDS: tuple[str, ...] = tuple(SUBTASKS)
 OBJECTS: tuple[str, ...] = ("glass", "bottle", "sphere", "target")
+OBJECT_COLUMNS: tuple[str, ...] = tuple(f"{o}_{a}" for o in OBJECTS for a in "xyz")
 
 
 def palm_direction(palm: str) -> np.ndarray:

@@ -49,7 +49,7 @@ def test_same_messages_as_the_library_on_thirdparty_mcap(shared_thirdparty: Path
         try:
             ours = _chunk_messages(path)
         except McapChunkError:
-            continue  # refused with a reason: the library read it, we must not have passed it
+            continue  # refused with a reason (e.g. a CRC the library does not check by default)
         if ours is None:
             continue  # not chunked: read by the library itself
         assert ours == {c: m for c, m in reference.items() if m}, path

@@ -5,8 +5,7 @@ from __future__ import annotations
 from pydantic import Field, model_validator
 
 from pipeline.config.base import Section
-
-JOINTS = ("sAA", "sFE", "sIE", "eFE", "wPS")
+from pipeline.kinematics import JOINTS
 
 
 class Subject(Section):

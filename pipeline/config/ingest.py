@@ -9,6 +9,7 @@ from __future__ import annotations
 from pydantic import Field, field_validator, model_validator
 
 from pipeline.config.base import Section
+from pipeline.kinematics import NESM_JOINTS
 
 MANIFEST_COLUMNS = (
     "trial_id",
@@ -134,7 +135,7 @@ class IngestParams(Section):
     max_gap_s: float = Field(default=0.1, gt=0.0)
     max_quarantine_fraction: float = Field(default=0.05, ge=0.0, le=1.0)
     n_jobs: int = Field(default=2, ge=1, le=64)
-    joint_names: list[str] = Field(default=["sAA", "sFE", "sIE", "eFE"], min_length=1)
+    joint_names: list[str] = Field(default=list(NESM_JOINTS), min_length=1)
     objects: list[str] = Field(default=["glass", "bottle", "sphere", "target"])
     topics: IngestTopics = IngestTopics()
     msgtypes: IngestMsgTypes = IngestMsgTypes()

@@ -8,11 +8,11 @@ from __future__ import annotations
 from pydantic import Field, field_validator, model_validator
 
 from pipeline.config.base import Section
-from pipeline.config.common import JOINTS
+from pipeline.kinematics import JOINTS, NESM_JOINTS
 
 
 class SegmentParams(Section):
-    speed_joints: list[str] = Field(default_factory=lambda: ["sAA", "sFE", "sIE", "eFE"])
+    speed_joints: list[str] = Field(default_factory=lambda: list(NESM_JOINTS))
     smooth_window_s: float = Field(default=0.25, gt=0.0, le=1.0)
     on_fraction: float = Field(default=0.1, gt=0.0, lt=1.0)
     off_fraction: float = Field(default=0.04, gt=0.0, lt=1.0)

@@ -33,7 +33,11 @@ class McapChunkError(ValueError):
 
 
 def decompress_chunk(chunk: Chunk, offset: int, validate_crc: bool = True) -> bytes:
-    """The chunk's records as bytes, CRC-checked when the writer stored a CRC (non-zero)."""
+    """The chunk's records as bytes, CRC-checked when the writer stored a CRC (non-zero).
+
+    Not `mcap.stream_reader.get_chunk_data_stream`: it passes a chunk of unknown compression
+    through as if uncompressed and never checks the decompressed size, both silent here.
+    """
     if chunk.compression == "zstd":
         import zstandard
 

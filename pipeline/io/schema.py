@@ -6,8 +6,10 @@ bool, ``O`` string/object). `check_table` raises `SchemaError` naming the table 
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -82,6 +84,21 @@ def check_table(df: pd.DataFrame, schema: Mapping[str, str], what: str,
         bad = [c for c in floats if not np.all(np.isfinite(df[c].to_numpy(float)))]
         if bad:
             raise SchemaError(f"{what}: NaN/inf in {bad}")
+
+
+def read_json_object(path: Path, error: type[Exception] = SchemaError) -> dict[str, Any]:
+    """Read a stage input JSON object, raising `error` naming the file when it is missing, not
+    valid JSON, or not an object at the top level."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: not found")
+    try:
+        value = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON: {exc}") from exc
+    if not isinstance(value, dict):
+        raise error(f"{path}: top level must be an object")
+    return value
 
 
 def read_parquet_table(path: Path, columns: list[str], error: type[Exception] = SchemaError,

@@ -33,10 +33,10 @@ from pipeline import kinematics as kin
 from pipeline import metrics as mt
 from pipeline import report
 from pipeline.config import load_params
-from pipeline.io.schema import read_parquet_table
+from pipeline.io.schema import read_json_object, read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import planner_from_params, rest_posture_from_params
-from pipeline.tasks import TASKS
+from pipeline.tasks import OBJECT_COLUMNS, TASKS
 from pipeline.viz import attach_warnings, close_recording, open_recording
 
 STAGE = "evaluate"
@@ -59,14 +59,8 @@ def _read_parquet(path: Path, columns: list[str]) -> pd.DataFrame:
 def load_inputs(root: Path) -> dict:
     """Every input of the stage, validated at the boundary."""
     scene_dir = root / "data/raw/scene"
-    scene_path = scene_dir / "scene.json"
-    if not scene_path.is_file():
-        raise EvaluateInputError(f"{scene_path}: not found")
-    try:
-        scene = json.loads(scene_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise EvaluateInputError(f"{scene_path}: not valid JSON: {exc}") from exc
-    obj_cols = [f"{o}_{a}" for o in ("glass", "bottle", "sphere", "target") for a in "xyz"]
+    scene = read_json_object(scene_dir / "scene.json", EvaluateInputError)
+    obj_cols = list(OBJECT_COLUMNS)
     positions = _read_parquet(scene_dir / "eval_positions.parquet",
                               ["task", "position_index", *obj_cols])
     subjects = _read_parquet(scene_dir / "gca_subjects.parquet",

@@ -31,10 +31,10 @@ import torch
 from pipeline import export
 from pipeline import kinematics as kin
 from pipeline.config import load_params
-from pipeline.io.schema import read_parquet_table
+from pipeline.io.schema import read_json_object, read_parquet_table
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import planner_from_params, rest_posture_from_params
-from pipeline.tasks import SUBTASKS, TASKS
+from pipeline.tasks import OBJECT_COLUMNS, SUBTASKS, TASKS
 from pipeline.viz import attach_warnings, close_recording, log_scalars_over_time, open_recording
 
 STAGE = "export"
@@ -55,14 +55,8 @@ def _parquet(path: Path, columns: list[str]) -> pd.DataFrame:
 
 def load_inputs(root: Path) -> dict[str, Any]:
     scene_dir = root / "data/raw/scene"
-    scene_path = scene_dir / "scene.json"
-    try:
-        scene = json.loads(scene_path.read_text())
-    except FileNotFoundError as exc:
-        raise ExportInputError(f"{scene_path}: not found") from exc
-    except json.JSONDecodeError as exc:
-        raise ExportInputError(f"{scene_path}: not valid JSON: {exc}") from exc
-    obj_cols = [f"{o}_{a}" for o in ("glass", "bottle", "sphere", "target") for a in "xyz"]
+    scene = read_json_object(scene_dir / "scene.json", ExportInputError)
+    obj_cols = list(OBJECT_COLUMNS)
     nets_path = root / "data/models/networks.pt"
     if not nets_path.is_file():
         raise ExportInputError(f"{nets_path}: not found (run `train` first)")

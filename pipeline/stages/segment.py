@@ -25,6 +25,7 @@ from joblib import Parallel, delayed
 from pipeline import segment as sg
 from pipeline.config import load_params
 from pipeline.io.schema import EVENTS, SchemaError, check_table
+from pipeline.kinematics import JOINTS
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.tasks import TASKS
 from pipeline.viz import attach_warnings, close_recording, log_scalars_over_time, open_recording
@@ -163,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_stage_logging(STAGE, args.reports / "logs")
     p = params.segment
     cfg = p.settings()
-    joints = ["sAA", "sFE", "sIE", "eFE", "wPS"]
+    joints = list(JOINTS)
 
     episodes_path = args.interim / "meta" / "episodes.parquet"
     if not episodes_path.exists():

@@ -24,7 +24,7 @@ import torch
 
 from pipeline import nn, split
 from pipeline.config import load_params
-from pipeline.io.schema import read_parquet_table
+from pipeline.io.schema import read_json_object, read_parquet_table
 from pipeline.kinematics import JOINTS
 from pipeline.logs import progress, setup_stage_logging
 from pipeline.planner import (
@@ -71,13 +71,7 @@ def read_table(path: Path, extra: list[str] | None = None) -> pd.DataFrame:
 
 
 def read_scene(scene_dir: Path) -> dict[str, Any]:
-    path = scene_dir / "scene.json"
-    if not path.is_file():
-        raise TrainInputError(f"{path}: not found")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise TrainInputError(f"{path}: not valid JSON: {exc}") from exc
+    return read_json_object(scene_dir / "scene.json", TrainInputError)
 
 
 def context_columns() -> dict[str, list[str]]:
