@@ -219,7 +219,8 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
     eps_step: 1.0e-10        # eps2 on |delta| / |p|
     mu_init: 1.0e-3          # mu0 = mu_init * max diag(J^T J)
     patience: 25             # early stop: accepted steps without a better validation loss
-    restarts: 3              # seeded restarts, best on validation kept
+    restarts: 8              # seeded restarts, each early-stopped on validation
+    combine: average         # average: the restarts' mean (one net of restarts x hidden) | best
     weight_decay: 0.0        # ridge on every parameter (0: plain least squares, the paper's)
   adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
   planner_rate_hz: 1000.0    # controller grid of the runtime planner

@@ -57,14 +57,15 @@ def run() -> dict:
     part_of_trial = {t: index[(r.task, int(r.position_index))] for t, r in ep.iterrows()}
     subtasks = [s for s in SUBTASK_IDS if s in set(dmp_df["subtask"])]
     keys = [(s, j) for s in subtasks for j in JOINTS]
-    ctx = {s: TASKS[SUBTASKS[s].task].context_columns() for s in SUBTASK_IDS}
+    ctx = {s: SUBTASKS[s].input_columns() for s in SUBTASK_IDS}  # as the train stage
     data = nn.assemble_network_data(dmp_df, ep, part_of_trial, keys, ctx)
     scaling = nn.fit_scaling(data.x, data.y, data.sample_mask * (data.part == 0),
                              data.in_mask, data.out_mask)
     tr, va = (data.problem(scaling, i, p.goal_weight) for i in (0, 1))
 
     lm = nn.train_lm(tr, va, p.hidden, params.seed, p.lm.restarts, p.lm.max_iter,
-                     p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale)
+                     p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
+                     p.lm.weight_decay, combine=p.lm.combine)
     lm1 = nn.train_lm(tr, va, p.hidden, params.seed, 1, p.lm.max_iter, p.lm.eps_grad,
                       p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale)
     adam = nn.train_adam(tr, va, p.hidden, params.seed, p.adam.lr, p.adam.max_epochs,

@@ -347,7 +347,8 @@ def dense_lm_step(nets: Nets, problem: Problem, mu: torch.Tensor) -> torch.Tenso
 
 @dataclass
 class TrainResult:
-    """Best networks (by validation loss) and the training history.
+    """The trained networks (the restart best on validation, or the restarts' average) and
+    the training history.
 
     history rows: (iteration, elapsed_s, train_mse, val_mse) — means over networks of the
     best-over-restarts values at that iteration.
@@ -377,6 +378,39 @@ def _gather_restart(nets: Nets, idx: torch.Tensor, r: int, k: int) -> Nets:
     return Nets(*out)
 
 
+def average_restarts(nets: Nets, restarts: int) -> Nets:
+    """The mean of `restarts` trained copies of K networks, as K two-layer networks.
+
+    ŷ = (1/R) Σ_r (W2_r σ(W1_r x + b1_r) + b2_r) is itself a two-layer network of R·M sigmoid
+    hidden units: the R hidden layers stacked, the output weights divided by R and the output
+    biases averaged. So the averaged ensemble is the paper's network shape (Figure 4) with a
+    wider hidden layer, and the planner and the frozen artifact run it unchanged.
+
+    Parameters
+    ----------
+    nets : R·K networks, restart-major (restart r of network k at index r·K + k)
+    restarts : R
+
+    Returns
+    -------
+    Nets of K networks: W1 (K, R·M, I), b1 (K, R·M), W2 (K, O, R·M), b2 (K, O)
+    """
+    total = nets.W1.shape[0]
+    if restarts < 1 or total % restarts:
+        raise NNError(f"{total} networks are not {restarts} restarts of the same batch")
+    k = total // restarts
+
+    def per_restart(t: torch.Tensor) -> torch.Tensor:
+        return t.reshape(restarts, k, *t.shape[1:])
+
+    w1, b1, w2, b2 = (per_restart(t) for t in nets)
+    return Nets(torch.cat(tuple(w1), 1), torch.cat(tuple(b1), 1),
+                torch.cat(tuple(w2 / restarts), 2), b2.mean(0))
+
+
+COMBINE_MODES = ("best", "average")
+
+
 def train_lm(
     train: Problem,
     val: Problem,
@@ -391,8 +425,11 @@ def train_lm(
     init_scale: float = 0.5,
     weight_decay: float = 0.0,
     callback=None,
+    combine: str = "best",
 ) -> TrainResult:
-    """Train K networks by Levenberg–Marquardt, `restarts` seeded inits each, best on validation.
+    """Train K networks by Levenberg–Marquardt, `restarts` seeded inits each, each restart
+    early-stopped on validation; keep the restart best on validation (``combine="best"``) or
+    the average of all restarts (``combine="average"``, see `average_restarts`).
 
     With ``weight_decay`` λ > 0 the cost is F + ½λ‖p‖² (ridge on every parameter): its
     Gauss–Newton matrix is JᵀJ + λI and its gradient Jᵀε + λp, so each damped step solves
@@ -408,7 +445,14 @@ def train_lm(
         λ of the ridge term (0: the paper's plain least squares).
     callback : callable(iteration, cost (R*K,), accepted (R*K,)), optional
         Called after every iteration (tests check monotone cost on accepted steps).
+    combine : "best" | "average"
+        With few training positions the restart chosen on a small validation set is partly
+        chosen for that set's noise; the average of the restarts has lower variance (its
+        squared error is never above the restarts' mean squared error, by convexity).
+        ``iterations`` and ``stop_reason`` are those of the restart best on validation.
     """
+    if combine not in COMBINE_MODES:
+        raise NNError(f"combine must be one of {COMBINE_MODES}, got {combine!r}")
     t0 = time.perf_counter()
     k, _, n_in = train.x.shape
     n_out = train.y.shape[2]
@@ -478,14 +522,22 @@ def train_lm(
         for i in torch.nonzero(early).flatten().tolist():
             reason[i] = "early_stop"
         done |= stepped | blown | early
-        train_now, _ = _best_over_restarts(restarts, k, mse(nets, tr))
-        val_now, _ = _best_over_restarts(restarts, k, best_val)
+        if combine == "average":
+            train_now = mse(average_restarts(nets, restarts), train)
+            val_now = mse(average_restarts(best_nets, restarts), val)
+        else:
+            train_now, _ = _best_over_restarts(restarts, k, mse(nets, tr))
+            val_now, _ = _best_over_restarts(restarts, k, best_val)
         history.append((it, time.perf_counter() - t0, float(train_now.mean()),
                         float(val_now.mean())))
         if bool(done.all()):
             break
     val_best, idx = _best_over_restarts(restarts, k, best_val)
-    out = _gather_restart(best_nets, idx, restarts, k)
+    if combine == "average":
+        out = average_restarts(best_nets, restarts)
+        val_best = mse(out, val)
+    else:
+        out = _gather_restart(best_nets, idx, restarts, k)
     return TrainResult(
         nets=out,
         train_mse=mse(out, train),
@@ -727,6 +779,31 @@ def r_squared(pred: torch.Tensor, target: torch.Tensor, sample_mask: torch.Tenso
     return 1 - ss_res / ss_tot.clamp_min(1e-300)
 
 
+def half_normal_quantile(scales: np.ndarray, q: float) -> float:
+    """q-quantile of |e| for e drawn from an equal-weight mixture of N(0, scale_i²).
+
+    The floor of an error measured against a noisy reference: a perfect predictor's error
+    against a mean with standard error s_i is |N(0, s_i²)|. Solves
+    mean_i (2Φ(x / s_i) − 1) = q; NaN scales (one repetition) are left out.
+    """
+    from scipy import optimize, stats
+
+    s = np.asarray(scales, float)
+    s = s[np.isfinite(s)]
+    if not 0 < q < 1:
+        raise NNError(f"quantile must be in (0, 1), got {q}")
+    if s.size == 0:
+        return math.nan
+    if not np.any(s > 0):
+        return 0.0
+    s = np.maximum(s, 1e-300)
+
+    def excess(x: float) -> float:
+        return float(np.mean(2 * stats.norm.cdf(x / s) - 1)) - q
+
+    return float(optimize.brentq(excess, 0.0, 40.0 * float(s.max())))
+
+
 def goal_errors(data: NetworkData, pred: torch.Tensor, part: int = 2):
     """Goal-angle errors [rad] of every sample of one part, as a DataFrame with columns
     ``subtask, joint, trial_id, position_index`` and
@@ -735,7 +812,12 @@ def goal_errors(data: NetworkData, pred: torch.Tensor, part: int = 2):
     - ``error_vs_position_mean``: |Q̂ − mean g of that position's demonstrations in the part|,
       the context → goal map the networks learn, without the repetition-to-repetition scatter;
     - ``repetition_floor``: |mean g of the *other* repetitions of the position − g|: what even a
-      predictor that knew the held-out position's other demonstrations would miss (a floor).
+      predictor that knew the held-out position's other demonstrations would miss (a floor);
+    - ``noise_floor``: ``repetition_floor`` · √((n − 1)/n), n repetitions: the mean of the other
+      n − 1 is itself noisy (variance σ²·n/(n − 1) about g instead of σ²), so this is the error,
+      in distribution, of a predictor that knew the position's true mean goal;
+    - ``mean_standard_error``: s/√n, s the repetitions' standard deviation: the scatter of the
+      position mean itself, the floor of ``error_vs_position_mean`` (`half_normal_quantile`).
     """
     import pandas as pd
 
@@ -755,6 +837,8 @@ def goal_errors(data: NetworkData, pred: torch.Tensor, part: int = 2):
         df["error_vs_position_mean"] = (df["pred"] - total / count).abs()
         others = (total - df["g"]) / (count - 1).where(count > 1)
         df["repetition_floor"] = (others - df["g"]).abs()
+        df["noise_floor"] = df["repetition_floor"] * np.sqrt((count - 1) / count)
+        df["mean_standard_error"] = grp.transform("std") / np.sqrt(count)
         rows.append(df.drop(columns=["g", "pred"]))
     return pd.concat(rows, ignore_index=True)
 

@@ -179,3 +179,92 @@ def test_problem_rejects_non_finite_and_mismatched_data():
         nn.Problem(bad, pb.y, pb.sample_mask, pb.out_weight, pb.in_mask)
     with pytest.raises(nn.NNError, match="sample_mask"):
         nn.Problem(pb.x, pb.y, pb.sample_mask[:, :5], pb.out_weight, pb.in_mask)
+
+
+# --------------------------------------------------------------------------- restart averaging
+
+
+def _random_nets(n, hidden, i, o, seed):
+    return nn.init_nets(n, i, o, hidden, torch.Generator().manual_seed(seed), 1.0,
+                        torch.ones(n, i, dtype=F64))
+
+
+@settings(max_examples=25, deadline=None)
+@given(r=st.integers(1, 5), k=st.integers(1, 4), hidden=st.integers(1, 6),
+       i=st.integers(1, 4), o=st.integers(1, 5), seed=st.integers(0, 10_000))
+def test_average_of_restarts_is_one_two_layer_network_of_their_mean(r, k, hidden, i, o, seed):
+    nets = _random_nets(r * k, hidden, i, o, seed)
+    x = torch.randn(k, 7, i, generator=torch.Generator().manual_seed(seed + 1), dtype=F64)
+    avg = nn.average_restarts(nets, r)
+    assert avg.W1.shape == (k, r * hidden, i) and avg.W2.shape == (k, o, r * hidden)
+    per_restart = nn.forward(nets, x.repeat(r, 1, 1)).reshape(r, k, 7, o)
+    torch.testing.assert_close(nn.forward(avg, x), per_restart.mean(0), rtol=0, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(r=st.integers(2, 5), seed=st.integers(0, 10_000))
+def test_averaged_restarts_never_score_worse_than_the_restarts_mean(r, seed):
+    pb, _ = _problem(k=3, s=30, seed=seed % 50)
+    nets = _random_nets(r * 3, 4, 3, 5, seed)
+    individual = nn.mse(nets, pb.repeat(r)).reshape(r, 3)
+    # Squared error is convex in the prediction: the mean prediction's error is at most the
+    # mean of the errors (Jensen).
+    assert torch.all(nn.mse(nn.average_restarts(nets, r), pb) <= individual.mean(0) + 1e-12)
+
+
+def test_lm_average_combine_keeps_every_restart_and_reports_its_validation_loss():
+    pb, _ = _problem(k=2, s=16, hidden=2, noise=0.3, seed=3)
+    val, _ = _problem(k=2, s=200, hidden=2, noise=0.0, seed=3)
+    best = nn.train_lm(pb, val, hidden=4, seed=0, restarts=3, max_iter=60, patience=5)
+    avg = nn.train_lm(pb, val, hidden=4, seed=0, restarts=3, max_iter=60, patience=5,
+                      combine="average")
+    assert best.nets.W1.shape[1] == 4 and avg.nets.W1.shape[1] == 12
+    torch.testing.assert_close(nn.mse(avg.nets, val), avg.val_mse)
+    assert avg.history[-1][3] == pytest.approx(float(avg.val_mse.mean()))
+    again = nn.train_lm(pb, val, hidden=4, seed=0, restarts=3, max_iter=60, patience=5,
+                        combine="average")
+    assert all(torch.equal(a, b) for a, b in zip(avg.nets, again.nets, strict=True))
+    with pytest.raises(nn.NNError, match="combine"):
+        nn.train_lm(pb, val, hidden=4, seed=0, restarts=1, max_iter=1, combine="median")
+    with pytest.raises(nn.NNError, match="restarts"):
+        nn.average_restarts(avg.nets, 5)
+
+
+# --------------------------------------------------------------------------- goal-error floors
+
+
+def test_half_normal_quantile_matches_the_closed_form_and_a_sampled_mixture():
+    for q, z in ((0.5, 0.6744897501960817), (0.95, 1.959963984540054)):
+        assert nn.half_normal_quantile(np.array([0.3]), q) == pytest.approx(z * 0.3, rel=1e-9)
+    scales = np.array([0.1, 0.1, 0.5, 2.0, np.nan])
+    sample = np.abs(np.random.default_rng(0).normal(size=(400_000, 4)) * scales[:4]).ravel()
+    assert nn.half_normal_quantile(scales, 0.95) == pytest.approx(np.quantile(sample, 0.95),
+                                                                 rel=0.01)
+    assert np.isnan(nn.half_normal_quantile(np.array([np.nan]), 0.5))
+    assert nn.half_normal_quantile(np.zeros(3), 0.95) == 0.0
+    with pytest.raises(nn.NNError, match="quantile"):
+        nn.half_normal_quantile(scales, 1.0)
+
+
+def test_goal_errors_against_demonstrations_position_means_and_the_noise_floors():
+    g = torch.tensor([0.10, 0.13, 0.16, 0.50, 0.50, 0.53], dtype=F64)  # 2 positions x 3 reps
+    pred = torch.tensor([0.12] * 3 + [0.55] * 3, dtype=F64)
+    s = len(g)
+    y = torch.zeros(1, s, 2, dtype=F64)
+    y[0, :, 0] = g
+    data = nn.NetworkData(
+        keys=[("1-1", "sAA")], x=torch.zeros(1, s, 1, dtype=F64), y=y,
+        in_mask=torch.ones(1, 1, dtype=F64), out_mask=torch.ones(1, 2, dtype=F64),
+        sample_mask=torch.ones(1, s, dtype=F64), part=torch.full((1, s), 2),
+        trial_ids=[[f"t{j}" for j in range(s)]], q0=torch.zeros(1, s, dtype=F64),
+        scale=torch.ones(1, s, dtype=F64), n_in=[1], n_out=[2],
+        position=torch.tensor([[0, 0, 0, 1, 1, 1]]))
+    p = torch.zeros(1, s, 2, dtype=F64)
+    p[0, :, 0] = pred
+    df = nn.goal_errors(data, p, part=2)
+    np.testing.assert_allclose(df["error"], (pred - g).abs().numpy(), atol=1e-15)
+    np.testing.assert_allclose(df["error_vs_position_mean"], [0.01] * 3 + [0.04] * 3, atol=1e-12)
+    # Leave-one-out: sample 0 against the mean of 0.13 and 0.16.
+    assert df["repetition_floor"][0] == pytest.approx(0.045)
+    np.testing.assert_allclose(df["noise_floor"], df["repetition_floor"] * np.sqrt(2 / 3))
+    np.testing.assert_allclose(df["mean_standard_error"][:3], [0.03 / np.sqrt(3)] * 3)

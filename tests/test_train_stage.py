@@ -71,7 +71,9 @@ def test_networks_file_follows_the_contract(run):
     one = nets["subtasks"]["2-2"]
     assert one["context_columns"] == ["bottle_x", "bottle_y", "bottle_z", "glass_x", "glass_y",
                                       "glass_z"]
-    assert one["W1"].shape == (5, 6, 6) and one["W2"].shape == (5, 9, 6)
+    # The profile's 2 restarts of M = 6 averaged: one network of 12 hidden units per joint.
+    assert nets["hidden"] == 12
+    assert one["W1"].shape == (5, 12, 6) and one["W2"].shape == (5, 9, 12)
     assert one["W1"].dtype == torch.float64
     # Inputs per subtask (`Subtask.inputs`): reaching the sphere from rest sees only the sphere.
     assert nets["subtasks"]["3-1"]["context_columns"] == ["sphere_x", "sphere_y", "sphere_z"]

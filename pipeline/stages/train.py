@@ -253,8 +253,9 @@ def main(argv: list[str] | None = None) -> int:
 
     lm = nn.train_lm(problems[0], problems[1], p.hidden, params.seed, p.lm.restarts,
                      p.lm.max_iter, p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience,
-                     p.init_scale, p.lm.weight_decay)
-    log.info("LM: %.2f s, mean val MSE %.3g", lm.wall_s, float(lm.val_mse.mean()))
+                     p.init_scale, p.lm.weight_decay, combine=p.lm.combine)
+    log.info("LM: %.2f s, mean val MSE %.3g (%d restarts, %s)", lm.wall_s,
+             float(lm.val_mse.mean()), p.lm.restarts, p.lm.combine)
     lm_single = nn.train_lm(problems[0], problems[1], p.hidden, params.seed, 1,
                             p.lm.max_iter, p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init,
                             p.lm.patience, p.init_scale, p.lm.weight_decay)
@@ -273,7 +274,9 @@ def main(argv: list[str] | None = None) -> int:
 
     MODELS.mkdir(parents=True, exist_ok=True)
     split_df.to_parquet(MODELS / "split.parquet", index=False)
-    payload = networks_payload(data, lm.nets, scaling, p.hidden, {"seed": params.seed})
+    # hidden: the restarts' average is one network of restarts x hidden units
+    payload = networks_payload(data, lm.nets, scaling, int(lm.nets.W1.shape[1]),
+                               {"seed": params.seed})
     torch.save(payload, MODELS / "networks.pt")
 
     limits = params.limits.mechanical_deg.as_array_rad()
@@ -331,7 +334,7 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
         }
     goal_all = goal_err["error"].to_numpy()
     goal_stats = {}
-    for col in ("error", "error_vs_position_mean", "repetition_floor"):
+    for col in ("error", "error_vs_position_mean", "repetition_floor", "noise_floor"):
         v = goal_err[col].dropna()
         goal_stats[col] = {
             "all": _stats_deg(v.to_numpy()),
@@ -353,6 +356,8 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
     chosen = final[(final["mode"] == p.adaptation.mode) & final["scored"]]["error_m"].to_numpy()
     traj_deg = np.rad2deg(traj["rmse_rad"].to_numpy()) if len(traj) else np.zeros(1)
     counts = split_df.groupby(["task", "part"]).size()
+    se = goal_err["mean_standard_error"].to_numpy()
+    mean_floor = [float(np.rad2deg(nn.half_normal_quantile(se, q))) for q in (0.5, 0.95)]
     summary = {
         "goal_error_deg_median": _stats_deg(goal_all)["median"],
         "goal_error_deg_p95": _stats_deg(goal_all)["p95"],
@@ -361,6 +366,10 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
         "goal_error_vs_position_mean_deg_p95": goal_stats["error_vs_position_mean"]["all"]["p95"],
         "goal_repetition_floor_deg_median": goal_stats["repetition_floor"]["all"]["median"],
         "goal_repetition_floor_deg_p95": goal_stats["repetition_floor"]["all"]["p95"],
+        "goal_noise_floor_deg_median": goal_stats["noise_floor"]["all"]["median"],
+        "goal_noise_floor_deg_p95": goal_stats["noise_floor"]["all"]["p95"],
+        "goal_vs_position_mean_floor_deg_median": mean_floor[0],
+        "goal_vs_position_mean_floor_deg_p95": mean_floor[1],
         "trajectory_rmse_deg_median": float(np.median(traj_deg)),
         "trajectory_rmse_deg_p95": float(np.percentile(traj_deg, 95)),
         "weight_r2_test_median": float(torch.median(r2)),
@@ -376,11 +385,31 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
         else math.nan,
         "planner_parity_rad": parity,
     }
+    lm_beats_adam = bool(summary["lm_val_mse"] < summary["adam_val_mse"]
+                         and lm.wall_s < adam.wall_s)
+    vs_mean = goal_stats["error_vs_position_mean"]["all"]
+    targets = {
+        # The goal target is read against the position mean of the test demonstrations: against
+        # single demonstrations no predictor gets below the repetition scatter (noise floor).
+        "goal_error_reference": "position mean of the test demonstrations",
+        "goal_error_median_deg": {"target": 0.5, "value": vs_mean["median"],
+                                  "met": bool(vs_mean["median"] <= 0.5)},
+        "goal_error_p95_deg": {"target": 1.5, "value": vs_mean["p95"],
+                               "met": bool(vs_mean["p95"] <= 1.5)},
+        "trajectory_rmse_median_deg": {"target": 1.0,
+                                       "value": summary["trajectory_rmse_deg_median"],
+                                       "met": bool(summary["trajectory_rmse_deg_median"] <= 1.0)},
+        "adaptation_error_max_mm": {"target": 10.0, "value": summary["adaptation_error_mm_max"],
+                                    "met": bool(summary["adaptation_error_mm_max"] < 10.0)},
+        "lm_lower_val_loss_in_less_time_than_adam": lm_beats_adam,
+    }
     return {
         "summary": summary,
+        "targets": targets,
         "goal_error_deg_test": goal_stats["error"],
         "goal_error_vs_position_mean_deg_test": goal_stats["error_vs_position_mean"],
         "goal_repetition_floor_deg_test": goal_stats["repetition_floor"],
+        "goal_noise_floor_deg_test": goal_stats["noise_floor"],
         "trajectory_rmse_deg_test": {"median": summary["trajectory_rmse_deg_median"],
                                      "p95": summary["trajectory_rmse_deg_p95"],
                                      "n": len(traj),
@@ -388,7 +417,8 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
         "networks": per_net,
         "lm_vs_adam": {
             "lm": {"val_mse": summary["lm_val_mse"], "wall_s": lm.wall_s,
-                   "restarts": p.lm.restarts, "iterations": len(lm.history)},
+                   "restarts": p.lm.restarts, "combine": p.lm.combine,
+                   "iterations": len(lm.history)},
             "lm_single_restart": {"val_mse": summary["lm_single_val_mse"],
                                   "wall_s": lm_single.wall_s,
                                   "iterations": len(lm_single.history)},
