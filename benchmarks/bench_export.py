@@ -68,6 +68,30 @@ def _cpp_cycle_us(package: Path, req: tuple[torch.Tensor, ...], iterations: int)
     return float(out.stderr.split("cycle_us_median=")[1].split()[0])
 
 
+def rollout_map_shape(manifest: dict) -> tuple[int, int]:
+    """(rows, columns) of the float64 rollout maps one plan multiplies: the 5 joints' start,
+    goal and kernel responses (N_max + 2 rows each) over positions and velocities (2 T_max)."""
+    consts = manifest["dmp_constants"]
+    n_max = max(int(j["n_kernels"]) for s in consts.values() for j in s.values())
+    t_max = max(int(n) for n in manifest["time_grid"]["n_valid"].values())
+    return len(manifest["joints"]) * (n_max + 2), 2 * t_max
+
+
+def stream_floor_us(rows: int, cols: int) -> float:
+    """What reading the rollout maps once costs on this machine [µs]: MKL's GEMV (`torch.mm`, one
+    thread) of a (1, rows) x (rows, cols) float64 product — the bytes and multiply-adds of one
+    plan's rollout — minus the same call on 8 columns (the call's own overhead)."""
+    gen = torch.Generator().manual_seed(0)
+    maps = torch.randn(rows, cols, generator=gen, dtype=torch.float64)
+    narrow = maps[:, :8].contiguous()
+    coeffs = torch.randn(1, rows, generator=gen, dtype=torch.float64)
+    out, out_narrow = torch.empty(1, cols, dtype=torch.float64), torch.empty(1, 8,
+                                                                             dtype=torch.float64)
+    full = _quiet_median(lambda: torch.mm(coeffs, maps, out=out), 2000)
+    call = _quiet_median(lambda: torch.mm(coeffs, narrow, out=out_narrow), 2000)
+    return max(full - call, 0.0) * 1e6
+
+
 def run() -> dict:
     torch.set_num_threads(1)
     artifact = Path(os.environ.get("EXO_LBD_PLANNER_DIR", REPO / "data" / "planner"))
@@ -99,6 +123,8 @@ def run() -> dict:
         ev.ik_gain_orientation, ev.ik_max_condition), repeats=7, warmup=1)
 
     py_us, aoti_us, ik_us = python_s * 1e6, aoti_s * 1e6, ik_s * 1e6
+    rows, cols = rollout_map_shape(frozen.manifest)
+    floor_us = stream_floor_us(rows, cols)
     return {
         "artifact": str(artifact),
         "subtask": TIMED_SUBTASK,
@@ -110,6 +136,11 @@ def run() -> dict:
         "cpp_aoti_us_median": cpp_us,
         "target_python_us": 100.0,  # met, if at all, by the AOTI package called from Python
         "target_cpp_us": 40.0,
+        # The rollout alone reads this many bytes per plan; streaming them once through the best
+        # GEMV here (MKL) takes `rollout_stream_floor_us`, whatever the rest of the plan costs.
+        "rollout_map_bytes": rows * cols * 8,
+        "rollout_stream_floor_us": floor_us,
+        "cpp_minus_rollout_stream_floor_us": cpp_us - floor_us,
         "baseline_ik_inverse_jacobian_us_median": ik_us,
         "speedup_python_export_vs_ik": ik_us / py_us,
         "speedup_python_aoti_vs_ik": ik_us / aoti_us,

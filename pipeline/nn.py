@@ -840,5 +840,7 @@ def goal_errors(data: NetworkData, pred: torch.Tensor, part: int = 2):
         df["noise_floor"] = df["repetition_floor"] * np.sqrt((count - 1) / count)
         df["mean_standard_error"] = grp.transform("std") / np.sqrt(count)
         rows.append(df.drop(columns=["g", "pred"]))
+    if not rows:
+        raise NNError(f"goal errors: no samples in part {part} of any network")
     return pd.concat(rows, ignore_index=True)
 

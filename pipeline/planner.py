@@ -200,13 +200,25 @@ class Planner(torch.nn.Module):
 
     # -- pieces, usable on their own ------------------------------------------------------
 
-    def networks(self, idx: torch.Tensor, context: torch.Tensor) -> tuple[torch.Tensor,
-                                                                           torch.Tensor]:
-        """Raw network outputs: goals Q (B, 5) [rad] and DMP weights (B, 5, N_max)."""
-        x = (context - self.x_mean[idx]) / self.x_std[idx]  # (B, 6)
-        h = torch.sigmoid(torch.einsum("bjmi,bi->bjm", self.W1[idx], x) + self.b1[idx])
-        y = torch.einsum("bjom,bjm->bjo", self.W2[idx], h) + self.b2[idx]
-        y = y * self.y_std[idx] + self.y_mean[idx]
+    def networks(self, idx: torch.Tensor, context: torch.Tensor, subtask: int | None = None
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw network outputs: goals Q (B, 5) [rad] and DMP weights (B, 5, N_max).
+
+        `subtask`: every row plans that subtask (offline evaluation), so its weights are used
+        as they are instead of gathered per row — the gather copies B x 5 x M x (6 + N_max + 1)
+        weights, which dominates at thousands of rows. Same numbers either way (tested).
+        """
+        if subtask is None:
+            x = (context - self.x_mean[idx]) / self.x_std[idx]  # (B, 6)
+            h = torch.sigmoid(torch.einsum("bjmi,bi->bjm", self.W1[idx], x) + self.b1[idx])
+            y = torch.einsum("bjom,bjm->bjo", self.W2[idx], h) + self.b2[idx]
+            y = y * self.y_std[idx] + self.y_mean[idx]
+        else:
+            s = subtask
+            x = (context - self.x_mean[s]) / self.x_std[s]
+            h = torch.sigmoid(torch.einsum("jmi,bi->bjm", self.W1[s], x) + self.b1[s])
+            y = torch.einsum("jom,bjm->bjo", self.W2[s], h) + self.b2[s]
+            y = y * self.y_std[s] + self.y_mean[s]
         return y[..., 0], y[..., 1:]
 
     def target(self, idx: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
@@ -257,10 +269,12 @@ class Planner(torch.nn.Module):
             best_err = torch.where(better, cand_err, best_err)
         return best
 
-    def adapted(self, idx: torch.Tensor, context: torch.Tensor, arm_lengths: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Goals Q (B, 5) and weights (B, 5, N_max) after `loops` adaptation loops (Figure 5)."""
-        goals, weights = self.networks(idx, context)
+    def adapted(self, idx: torch.Tensor, context: torch.Tensor, arm_lengths: torch.Tensor,
+                subtask: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Goals Q (B, 5) and weights (B, 5, N_max) after `loops` adaptation loops (Figure 5).
+
+        `subtask`: every row plans that subtask (see `networks`)."""
+        goals, weights = self.networks(idx, context, subtask)
         learnt = goals
         target = self.target(idx, context)
         shift = self.shift_input[idx][:, None]  # (B, 1)
@@ -271,7 +285,7 @@ class Planner(torch.nn.Module):
             if self.mode == "input":
                 # P_in <- P_in + e on the target object's coordinates (Sᵀ e).
                 ctx = ctx + torch.einsum("bki,bk->bi", self.target_sel[idx], err) * shift
-                g_in, w_in = self.networks(idx, ctx)
+                g_in, w_in = self.networks(idx, ctx, subtask)
                 goals = shift * g_in + (1 - shift) * corrected
                 weights = shift[..., None] * w_in + (1 - shift[..., None]) * weights
             else:
@@ -303,7 +317,7 @@ class Planner(torch.nn.Module):
         `forward` at 1e-12); not used by the exported graph, which plans one row at a time.
         """
         idx = torch.full((len(q_start),), i, dtype=torch.long)
-        goals, weights = self.adapted(idx, context, arm_lengths)
+        goals, weights = self.adapted(idx, context, arm_lengths, subtask=i)
         gm = self.goal_mode[i]
         k = gm * (goals - q_start) + (1 - gm) * self.amplitude[i]  # eq. 2's scale factor
         coeffs = torch.cat([q_start[..., None], goals[..., None], k[..., None] * weights], -1)
@@ -595,13 +609,14 @@ def adaptation_errors(planner: Planner, eval_positions: pd.DataFrame, subjects: 
                 n_p, n_a = len(pos), len(arms)
                 c = torch.as_tensor(np.repeat(ctx, n_a, 0))
                 a = torch.as_tensor(np.tile(arms, (n_p, 1)))
-                idx = torch.full((n_p * n_a,), planner.subtasks.index(st.id), dtype=torch.long)
+                sub_i = planner.subtasks.index(st.id)
+                idx = torch.full((n_p * n_a,), sub_i, dtype=torch.long)
                 for name, mode, lim in variants:
                     planner.limits.copy_(lim)
                     for n_loops in range(loops + 1):
                         planner.loops, planner.mode = n_loops, mode
                         with torch.no_grad():
-                            goals, _ = planner.adapted(idx, c, a)
+                            goals, _ = planner.adapted(idx, c, a, subtask=sub_i)
                             err = planner.reach_error(goals, planner.target(idx, c), a)
                         rows.append(pd.DataFrame({
                             "task": task_id, "subtask": st.id, "scored": st.scored,

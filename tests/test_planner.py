@@ -311,3 +311,19 @@ def test_context_entries_a_subtask_does_not_use_change_nothing(trained, subtask)
         g2, _ = planner.networks(idx, shifted)
     assert torch.equal(g0, g1) and torch.equal(w0, w1)
     assert (g2 - g0).abs().max() > 1e-6  # while its own inputs do move it
+
+
+@pytest.mark.parametrize("mode", ["output", "input"])
+def test_shared_subtask_path_equals_the_per_row_gather(trained, mode):
+    planner = _planner(trained, mode=mode)
+    for subtask in ("1-1", "2-2", "3-3"):
+        idx, ctx, arms, _ = _requests(planner, trained, subtask, (0.36, 0.32))
+        i = planner.subtasks.index(subtask)
+        with torch.no_grad():
+            gathered = planner.adapted(idx, ctx, arms)
+            shared = planner.adapted(idx, ctx, arms, subtask=i)
+            other = planner.networks(idx, ctx, subtask=(i + 1) % len(planner.subtasks))
+        for a, b in zip(gathered, shared, strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+        # the argument selects the weights: another subtask's networks give other goals
+        assert not torch.allclose(other[0], planner.networks(idx, ctx)[0])
