@@ -160,3 +160,22 @@ def test_malformed_params_fail_before_any_work(dataset, tmp_path):
         train.main([])
     assert "train.hidden" in str(err.value) and "train.lm.warp" in str(err.value)
     assert not (root / "reports").exists() and not (root / "data/models").exists()
+
+
+def test_report_states_each_target_and_the_goal_error_floors(run):
+    rep = json.loads((run / "reports/train.json").read_text())
+    targets, s = rep["targets"], rep["summary"]
+    assert targets["goal_error_reference"] == "position mean of the test demonstrations"
+    assert targets["goal_error_p95_deg"]["value"] == s["goal_error_vs_position_mean_deg_p95"]
+    for key in ("goal_error_median_deg", "goal_error_p95_deg", "trajectory_rmse_median_deg"):
+        t = targets[key]
+        assert t["met"] == (t["value"] <= t["target"])
+    t = targets["adaptation_error_max_mm"]
+    assert t["met"] == (t["value"] < t["target"])
+    lm = rep["lm_vs_adam"]
+    assert targets["lm_lower_val_loss_in_less_time_than_adam"] == (
+        lm["lm"]["val_mse"] < lm["adam"]["val_mse"] and lm["lm"]["wall_s"] < lm["adam"]["wall_s"])
+    # The noise floor is the leave-one-out floor scaled by sqrt((n - 1) / n) < 1, row by row.
+    assert 0 < s["goal_noise_floor_deg_p95"] < s["goal_repetition_floor_deg_p95"]
+    floor = (s["goal_vs_position_mean_floor_deg_median"], s["goal_vs_position_mean_floor_deg_p95"])
+    assert 0 < floor[0] < floor[1]
