@@ -140,7 +140,6 @@ def run() -> dict:
         # GEMV here (MKL) takes `rollout_stream_floor_us`, whatever the rest of the plan costs.
         "rollout_map_bytes": rows * cols * 8,
         "rollout_stream_floor_us": floor_us,
-        "cpp_minus_rollout_stream_floor_us": cpp_us - floor_us,
         "baseline_ik_inverse_jacobian_us_median": ik_us,
         "speedup_python_export_vs_ik": ik_us / py_us,
         "speedup_python_aoti_vs_ik": ik_us / aoti_us,

@@ -16,10 +16,10 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from pipeline import nn, split
+from pipeline import nn
 from pipeline.config import load_params
-from pipeline.kinematics import JOINTS
-from pipeline.tasks import SUBTASK_IDS, SUBTASKS, TASKS
+from pipeline.stages import train as train_stage
+from pipeline.tasks import SUBTASK_IDS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,33 +41,16 @@ def run() -> dict:
     p = params.train
     torch.set_num_threads(p.torch_threads)
     dmp_df, episodes, source = _inputs()
-    positions = []
-    for task_id, task in TASKS.items():
-        ep = episodes[episodes["task"] == task_id]
-        if len(ep):
-            mean = ep.groupby("position_index")[task.context_columns()].mean().reset_index()
-            positions.append(mean.assign(task=task_id))
-    parts = split.split_positions(pd.concat(positions, ignore_index=True),
-                                  {t: TASKS[t].context_columns() for t in TASKS},
-                                  (p.split.train, p.split.val, p.split.test), p.split.anchors,
-                                  params.seed, p.split.train_extremes)
-    index = {(r.task, int(r.position_index)): split.PARTS.index(r.part)
-             for r in parts.itertuples()}
-    ep = episodes.set_index("trial_id")
-    part_of_trial = {t: index[(r.task, int(r.position_index))] for t, r in ep.iterrows()}
     subtasks = [s for s in SUBTASK_IDS if s in set(dmp_df["subtask"])]
-    keys = [(s, j) for s in subtasks for j in JOINTS]
-    ctx = {s: SUBTASKS[s].input_columns() for s in SUBTASK_IDS}  # as the train stage
-    data = nn.assemble_network_data(dmp_df, ep, part_of_trial, keys, ctx)
-    scaling = nn.fit_scaling(data.x, data.y, data.sample_mask * (data.part == 0),
-                             data.in_mask, data.out_mask)
-    tr, va = (data.problem(scaling, i, p.goal_weight) for i in (0, 1))
+    _, data, _, problems = train_stage.split_and_assemble(params, dmp_df, episodes, subtasks)
+    tr, va = problems[0], problems[1]
 
     lm = nn.train_lm(tr, va, p.hidden, params.seed, p.lm.restarts, p.lm.max_iter,
                      p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
                      p.lm.weight_decay, combine=p.lm.combine)
     lm1 = nn.train_lm(tr, va, p.hidden, params.seed, 1, p.lm.max_iter, p.lm.eps_grad,
-                      p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale)
+                      p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
+                      p.lm.weight_decay)
     adam = nn.train_adam(tr, va, p.hidden, params.seed, p.adam.lr, p.adam.max_epochs,
                          p.adam.patience, p.init_scale)
 
@@ -89,7 +72,7 @@ def run() -> dict:
     dense_s = best_of(lambda: nn.dense_lm_step(nets, sub, mu), n=2)
     return {
         "dataset": source,
-        "networks": len(keys),
+        "networks": len(data.keys),
         "samples_max": int(data.x.shape[1]),
         "outputs_max": int(data.y.shape[2]),
         "lm_wall_s": lm.wall_s,

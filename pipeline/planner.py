@@ -208,17 +208,13 @@ class Planner(torch.nn.Module):
         as they are instead of gathered per row — the gather copies B x 5 x M x (6 + N_max + 1)
         weights, which dominates at thousands of rows. Same numbers either way (tested).
         """
-        if subtask is None:
-            x = (context - self.x_mean[idx]) / self.x_std[idx]  # (B, 6)
-            h = torch.sigmoid(torch.einsum("bjmi,bi->bjm", self.W1[idx], x) + self.b1[idx])
-            y = torch.einsum("bjom,bjm->bjo", self.W2[idx], h) + self.b2[idx]
-            y = y * self.y_std[idx] + self.y_mean[idx]
-        else:
-            s = subtask
-            x = (context - self.x_mean[s]) / self.x_std[s]
-            h = torch.sigmoid(torch.einsum("jmi,bi->bjm", self.W1[s], x) + self.b1[s])
-            y = torch.einsum("jom,bjm->bjo", self.W2[s], h) + self.b2[s]
-            y = y * self.y_std[s] + self.y_mean[s]
+        def rows(buf: torch.Tensor) -> torch.Tensor:  # (B, ...), or (1, ...) broadcast
+            return buf[idx] if subtask is None else buf[subtask][None]
+
+        x = (context - rows(self.x_mean)) / rows(self.x_std)  # (B, 6)
+        h = torch.sigmoid(torch.einsum("bjmi,bi->bjm", rows(self.W1), x) + rows(self.b1))
+        y = torch.einsum("bjom,bjm->bjo", rows(self.W2), h) + rows(self.b2)
+        y = y * rows(self.y_std) + rows(self.y_mean)
         return y[..., 0], y[..., 1:]
 
     def target(self, idx: torch.Tensor, context: torch.Tensor) -> torch.Tensor:

@@ -14,6 +14,11 @@ import numpy as np
 from pipeline.kinematics import PALM_DOWN, PALM_LEFT
 
 
+def object_columns(objects: tuple[str, ...] | list[str]) -> list[str]:
+    """The table columns of object positions: ``<object>_x, _y, _z`` per object, in order."""
+    return [f"{o}_{a}" for o in objects for a in "xyz"]
+
+
 @dataclass(frozen=True)
 class Subtask:
     id: str  # the paper's "1-1" .. "3-3"
@@ -28,7 +33,7 @@ class Subtask:
     inputs: tuple[str, ...] = ()
 
     def input_columns(self) -> list[str]:
-        return [f"{o}_{a}" for o in self.inputs for a in "xyz"]
+        return object_columns(self.inputs)
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class Task:
         return 3 * len(self.objects)
 
     def context_columns(self) -> list[str]:
-        return [f"{o}_{a}" for o in self.objects for a in "xyz"]
+        return object_columns(self.objects)
 
 
 TASKS: dict[str, Task] = {
@@ -107,7 +112,7 @@ def _check_inputs() -> None:
 _check_inputs()
 SUBTASK_IDS: tuple[str, ...] = tuple(SUBTASKS)
 OBJECTS: tuple[str, ...] = ("glass", "bottle", "sphere", "target")
-OBJECT_COLUMNS: tuple[str, ...] = tuple(f"{o}_{a}" for o in OBJECTS for a in "xyz")
+OBJECT_COLUMNS: tuple[str, ...] = tuple(object_columns(OBJECTS))
 
 
 def palm_direction(palm: str) -> np.ndarray:

@@ -10,6 +10,7 @@ from pydantic import Field, field_validator, model_validator
 
 from pipeline.config.base import Section
 from pipeline.kinematics import NESM_JOINTS
+from pipeline.tasks import OBJECTS
 
 MANIFEST_COLUMNS = (
     "trial_id",
@@ -136,7 +137,7 @@ class IngestParams(Section):
     max_quarantine_fraction: float = Field(default=0.05, ge=0.0, le=1.0)
     n_jobs: int = Field(default=2, ge=1, le=64)
     joint_names: list[str] = Field(default=list(NESM_JOINTS), min_length=1)
-    objects: list[str] = Field(default=["glass", "bottle", "sphere", "target"])
+    objects: list[str] = Field(default=list(OBJECTS))
     topics: IngestTopics = IngestTopics()
     msgtypes: IngestMsgTypes = IngestMsgTypes()
     manifest: Manifest = Manifest()

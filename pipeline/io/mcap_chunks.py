@@ -24,6 +24,7 @@ from mcap.reader import Summary
 from mcap.records import Chunk
 
 MESSAGE_OPCODE = 0x05
+CHUNK_OPCODE = 0x06
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
@@ -71,23 +72,24 @@ def split_messages(
     record runs past the end of the chunk.
     """
     record_header, message_header = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
+    head, msg_head = _RECORD_HEADER.size, _MESSAGE_HEADER.size
     pos, end, seen = 0, len(data), 0
     while pos < end:
-        if pos + 9 > end:
+        if pos + head > end:
             raise McapChunkError(f"chunk at byte {offset}: truncated record header at {pos}")
         opcode, length = record_header(data, pos)
-        pos += 9
+        pos += head
         stop = pos + length
         if stop > end:
-            raise McapChunkError(f"chunk at byte {offset}: record at {pos - 9} claims {length} "
-                                 f"bytes, {end - pos} left")
+            raise McapChunkError(f"chunk at byte {offset}: record at {pos - head} claims "
+                                 f"{length} bytes, {end - pos} left")
         if opcode == MESSAGE_OPCODE:
-            if length < 22:
+            if length < msg_head:
                 raise McapChunkError(f"chunk at byte {offset}: message record of {length} bytes")
             seen += 1
             channel, _, log_time, _ = message_header(data, pos)
             if channel in wanted:
-                raws[channel].append(data[pos + 22:stop])
+                raws[channel].append(data[pos + msg_head:stop])
                 logs[channel].append(log_time)
         pos = stop
     return seen
@@ -107,11 +109,11 @@ def read_channels(
     logs: dict[int, list[int]] = {c: [] for c in wanted}
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         stream.seek(index.chunk_start_offset, io.SEEK_SET)
-        head = stream.read(9)
-        if len(head) < 9:
+        head = stream.read(_RECORD_HEADER.size)
+        if len(head) < _RECORD_HEADER.size:
             raise McapChunkError(f"chunk at byte {index.chunk_start_offset}: past end of file")
         opcode, length = _RECORD_HEADER.unpack(head)
-        if opcode != 0x06:
+        if opcode != CHUNK_OPCODE:
             raise McapChunkError(f"chunk index points at byte {index.chunk_start_offset}, "
                                  f"which holds opcode {opcode:#04x}, not a chunk")
         body = stream.read(length)

@@ -23,14 +23,10 @@ import pandas as pd
 from scipy.spatial.transform import Rotation
 
 from pipeline.config.protocol import ProtocolParams
-from pipeline.tasks import OBJECTS
+from pipeline.tasks import OBJECT_COLUMNS, OBJECTS, TASKS
 
-TASK_OBJECTS: dict[str, tuple[str, ...]] = {
-    "drink": ("glass",),
-    "pour": ("bottle", "glass"),
-    "shap": ("sphere", "target"),
-}
-POSITION_COLUMNS = ["task", "position_index"] + [f"{o}_{a}" for o in OBJECTS for a in "xyz"]
+TASK_OBJECTS: dict[str, tuple[str, ...]] = {t: task.objects for t, task in TASKS.items()}
+POSITION_COLUMNS = ["task", "position_index", *OBJECT_COLUMNS]
 
 
 @dataclass(frozen=True)

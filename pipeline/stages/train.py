@@ -48,6 +48,8 @@ LIVE_DIR = Path("reports/train_live")
 CURVES_DIR = Path("reports/train_curves")
 # Normalised-time samples of the trajectory comparison (predicted vs demonstrated DMP).
 TRAJ_SAMPLES = 201
+# The issue's Done-when thresholds, reported beside the figures in train.json `targets`.
+GOAL_MEDIAN_DEG, GOAL_P95_DEG, TRAJECTORY_MEDIAN_DEG, ADAPTATION_MAX_MM = 0.5, 1.5, 1.0, 10.0
 
 log = logging.getLogger(f"pipeline.{STAGE}")
 
@@ -198,25 +200,11 @@ def networks_payload(data: nn.NetworkData, nets: nn.Nets, scaling: nn.Scaling, h
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"python -m pipeline {STAGE}")
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv or [])
-    params = load_params(args.params)
+def split_and_assemble(params, dmp_df: pd.DataFrame, episodes: pd.DataFrame,
+                       subtasks: list[str]):
+    """The grouped split and the networks' data: (split_df, NetworkData, Scaling, [train, val,
+    test] Problems). `episodes` has a trial_id column and every subtask's context columns."""
     p = params.train
-    setup_stage_logging(STAGE)
-    torch.set_num_threads(p.torch_threads)
-    torch.use_deterministic_algorithms(True)
-    t_start = time.perf_counter()
-
-    basis_df = read_table(BASIS)
-    dmp_df = read_table(DMP)
-    episodes = read_table(EPISODES)
-    scene = read_scene(SCENE_DIR)
-    eval_positions = read_table(SCENE_DIR / "eval_positions.parquet", ["task", "position_index"])
-    subjects = read_table(SCENE_DIR / "gca_subjects.parquet", ["upper_arm_m", "forearm_m"])
-
-    subtasks = [s for s in SUBTASK_IDS if s in set(dmp_df["subtask"])]
     ctx_cols = context_columns()
     needed = sorted({c for s in subtasks for c in ctx_cols[s]})
     missing = [c for c in needed if c not in episodes.columns]
@@ -247,6 +235,30 @@ def main(argv: list[str] | None = None) -> int:
     train_mask = data.sample_mask * (data.part == 0).to(nn.DTYPE)
     scaling = nn.fit_scaling(data.x, data.y, train_mask, data.in_mask, data.out_mask)
     problems = [data.problem(scaling, i, p.goal_weight) for i in range(3)]
+    return split_df, data, scaling, problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=f"python -m pipeline {STAGE}")
+    parser.add_argument("--params", default="params.yaml")
+    args = parser.parse_args(argv or [])
+    params = load_params(args.params)
+    p = params.train
+    setup_stage_logging(STAGE)
+    torch.set_num_threads(p.torch_threads)
+    torch.use_deterministic_algorithms(True)
+    t_start = time.perf_counter()
+
+    basis_df = read_table(BASIS)
+    dmp_df = read_table(DMP)
+    episodes = read_table(EPISODES)
+    scene = read_scene(SCENE_DIR)
+    eval_positions = read_table(SCENE_DIR / "eval_positions.parquet", ["task", "position_index"])
+    subjects = read_table(SCENE_DIR / "gca_subjects.parquet", ["upper_arm_m", "forearm_m"])
+
+    subtasks = [s for s in SUBTASK_IDS if s in set(dmp_df["subtask"])]
+    split_df, data, scaling, problems = split_and_assemble(params, dmp_df, episodes, subtasks)
+    keys = data.keys
     log.info("%d networks (%d subtasks x %d joints), %d samples max, %d inputs max, "
              "%d outputs max", len(keys), len(subtasks), len(JOINTS), data.x.shape[1],
              data.x.shape[2], data.y.shape[2])
@@ -388,19 +400,20 @@ def build_report(p, keys, data, lm, lm_single, adam, problems, goal_err, r2, tra
     lm_beats_adam = bool(summary["lm_val_mse"] < summary["adam_val_mse"]
                          and lm.wall_s < adam.wall_s)
     vs_mean = goal_stats["error_vs_position_mean"]["all"]
+    def at_most(value: float, target: float, strict: bool = False) -> dict[str, Any]:
+        return {"target": target, "value": value,
+                "met": bool(value < target if strict else value <= target)}
+
     targets = {
         # The goal target is read against the position mean of the test demonstrations: against
         # single demonstrations no predictor gets below the repetition scatter (noise floor).
         "goal_error_reference": "position mean of the test demonstrations",
-        "goal_error_median_deg": {"target": 0.5, "value": vs_mean["median"],
-                                  "met": bool(vs_mean["median"] <= 0.5)},
-        "goal_error_p95_deg": {"target": 1.5, "value": vs_mean["p95"],
-                               "met": bool(vs_mean["p95"] <= 1.5)},
-        "trajectory_rmse_median_deg": {"target": 1.0,
-                                       "value": summary["trajectory_rmse_deg_median"],
-                                       "met": bool(summary["trajectory_rmse_deg_median"] <= 1.0)},
-        "adaptation_error_max_mm": {"target": 10.0, "value": summary["adaptation_error_mm_max"],
-                                    "met": bool(summary["adaptation_error_mm_max"] < 10.0)},
+        "goal_error_median_deg": at_most(vs_mean["median"], GOAL_MEDIAN_DEG),
+        "goal_error_p95_deg": at_most(vs_mean["p95"], GOAL_P95_DEG),
+        "trajectory_rmse_median_deg": at_most(summary["trajectory_rmse_deg_median"],
+                                              TRAJECTORY_MEDIAN_DEG),
+        "adaptation_error_max_mm": at_most(summary["adaptation_error_mm_max"], ADAPTATION_MAX_MM,
+                                           strict=True),
         "lm_lower_val_loss_in_less_time_than_adam": lm_beats_adam,
     }
     return {
