@@ -13,7 +13,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/simulate
-    params: [seed, subject, limits, sim, protocol, rerun, paths]
+    params: [seed, subject, limits, sim, protocol, rerun, compute, paths]
     outs:
       - ${paths.raw}
       - ${paths.reports}/rerun/simulate.rrd
@@ -30,7 +30,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/ingest
-    params: [seed, ingest, rerun, paths]
+    params: [seed, ingest, rerun, compute, paths]
     outs:
       - ${paths.interim}
       - ${paths.reports}/rerun/ingest.rrd
@@ -50,7 +50,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/segment
-    params: [seed, segment, rerun, paths]
+    params: [seed, segment, rerun, compute, paths]
     outs:
       - ${paths.segments}
       - ${paths.reports}/rerun/segment.rrd
@@ -68,7 +68,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/fit
-    params: [seed, fit, rerun, paths]
+    params: [seed, fit, rerun, compute, paths]
     outs:
       - ${paths.fit}
       - ${paths.reports}/rerun/fit.rrd

@@ -94,6 +94,7 @@ sim:                         # simulated volunteer + rig (pipeline/simulate)
     accel_noise_m_s2: 0.05
 protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base frame, metres
   repetitions: 5
+  subjects: 1                # demonstrating volunteers (all with `subject`'s arms; docs/scale.md)
   positions_per_task: null   # small profile: keep this many positions per task
   tasks: [drink, pour, shap]
   table_z_m: -0.32
@@ -267,6 +268,13 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   parity_tolerance_rad: 1.0e-6
   parity_chunk: 128          # rows per call (the planner gathers per-row rollout maps)
   rerun_positions_per_task: 2
+
+compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)
+  backend: local             # local: joblib processes, each stage's n_jobs | dask: a dask.distributed cluster
+  scheduler_address: null    # dask: tcp://host:8786 of a running scheduler; null: a LocalCluster here
+  n_workers: 2               # LocalCluster: worker processes (bound to 127.0.0.1)
+  threads_per_worker: 1
+  dashboard: false           # LocalCluster: serve its dashboard on 127.0.0.1 (a free port)
 
 rerun:
   enabled: true

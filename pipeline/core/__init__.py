@@ -4,10 +4,12 @@ kinematics (the NESM + wrist chain: FK, Jacobians, swivel IK, limits — batched
 paper's tasks, subtasks and their targets), dmp (canonical system, kernels, critical points, LWR,
 rollout), dynamics (inverse dynamics of arm + exoskeleton: Pinocchio and torch),
 urdf (the chain as URDF, shipped in ``robots/``), params (loading and the shared
-sections), schema (table contracts), errors (the one base class), logs, viz (Rerun helpers).
+sections), schema (table contracts), errors (the one base class), logs, viz (Rerun helpers),
+compute (the engine of the per-trial work: local joblib or a Dask cluster).
 """
 
 __all__ = [
+    "compute",
     "dmp",
     "dynamics",
     "errors",

@@ -745,6 +745,83 @@ def demo_critical_points(demo: Demo, crit: CriticalSettings) -> tuple[np.ndarray
     )
 
 
+@dataclass(frozen=True)
+class SubtaskModel:
+    """What one subtask's demonstrations share: the basis per joint, the scaling mode and fixed
+    amplitude per joint, the pooled critical points and the median duration.
+
+    Built from per-demonstration summaries only (`subtask_model`), so a stage can stream the
+    demonstrations: summaries first, then each demonstration fitted on its own (`fit_demo`).
+    """
+
+    basis: Basis  # centres, widths (J, N)
+    tau: float  # median demonstrated duration [s]
+    modes: tuple[str, ...]  # (J,)
+    amplitude: np.ndarray  # (J,)
+    critical_points: tuple[np.ndarray, ...]  # (J,) pooled, normalised time
+
+
+def subtask_model(
+    demo_points: Sequence[tuple[np.ndarray, ...]],
+    q0: np.ndarray,
+    g: np.ndarray,
+    ranges: np.ndarray,
+    taus: Sequence[float],
+    n_kernels: int,
+    constants: DMPConstants,
+    alloc: AllocationSettings,
+    crit: CriticalSettings,
+    mode_threshold: float = 0.2,
+) -> SubtaskModel:
+    """The shared part of a subtask's fit from its demonstrations' summaries.
+
+    Parameters
+    ----------
+    demo_points : (D,) per demonstration, per joint its critical points (`demo_critical_points`)
+    q0, g, ranges : (D, J) start, goal and range (max - min of the smoothed q) per demonstration
+    taus : (D,) durations [s]
+    """
+    if len(demo_points) == 0:
+        raise DMPError("no demonstrations to fit")
+    n_j = np.asarray(q0).shape[1]
+    pooled = tuple(
+        pool_critical_points([p[j] for p in demo_points], crit.pool_bandwidth,
+                             crit.pool_min_support)
+        for j in range(n_j)
+    )
+    basis = make_basis(n_kernels, pooled, constants, alloc)
+    modes, amplitude = zip(
+        *(select_mode(q0[:, j], g[:, j], ranges[:, j], mode_threshold) for j in range(n_j)),
+        strict=True,
+    )
+    return SubtaskModel(basis, float(np.median(taus)), tuple(modes), np.asarray(amplitude),
+                        pooled)
+
+
+def demo_summary(demo: Demo) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(q0, g, range, tau) of one demonstration: what `subtask_model` needs besides its points."""
+    return demo.q0, demo.g, np.ptp(demo.qs, axis=1), demo.tau
+
+
+def fit_demo(
+    demo: Demo, model: SubtaskModel, maps: RolloutMaps
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One demonstration fitted with its subtask's `model`: LWR weights (J, N), the scale k
+    (J,), the RMSE (J,) [rad] of its reconstruction by `maps` (`linear_rollout_maps` of
+    `model.basis` on the reconstruction grid) and the end residual |q(s=1) - g| (J,) [rad]."""
+    q0, g = demo.q0, demo.g
+    scale = scale_factor(q0, g, np.asarray(model.modes), model.amplitude)
+    weights = fit_weights(demo.s, demo.qs, demo.dq, demo.ddq, q0, g, scale, model.basis)
+    rec = reconstruct(maps, demo.s, q0, g, scale[:, None] * weights)
+    rmse = np.sqrt(np.mean((rec - demo.q.T) ** 2, axis=0))
+    return weights, scale, rmse, np.abs(rec[-1] - g)
+
+
+def model_maps(model: SubtaskModel, grid_samples: int = 1001) -> RolloutMaps:
+    """The rollout maps `fit_demo` reconstructs with: `grid_samples` points over s in [0, 1]."""
+    return linear_rollout_maps(model.basis, np.linspace(0.0, 1.0, grid_samples), substeps=2)
+
+
 def fit_subtask(
     demos: Sequence[Demo],
     n_kernels: int,
@@ -760,38 +837,21 @@ def fit_subtask(
     Critical points are pooled over the demonstrations per joint, the scaling mode is chosen per
     joint over the demonstrations (`select_mode`), LWR weights are fitted per demonstration, and
     every demonstration is reconstructed with the fast rollout on a `grid_samples` grid over
-    s ∈ [0, 1] (interpolated to its samples) to give its RMSE.
+    s ∈ [0, 1] (interpolated to its samples) to give its RMSE. The same as `subtask_model` on
+    the demonstrations' summaries followed by `fit_demo` on each (which a stage can stream).
     """
     if not demos:
         raise DMPError("no demonstrations to fit")
-    n_j = demos[0].qs.shape[0]
     if demo_points is None:
         demo_points = [demo_critical_points(d, crit) for d in demos]
-    points = demo_points
-    pooled = tuple(
-        pool_critical_points([p[j] for p in points], crit.pool_bandwidth, crit.pool_min_support)
-        for j in range(n_j)
-    )
-    basis = make_basis(n_kernels, pooled, constants, alloc)
-    q0 = np.stack([d.q0 for d in demos])
-    g = np.stack([d.g for d in demos])
-    ranges = np.stack([np.ptp(d.qs, axis=1) for d in demos])
-    modes, amplitude = zip(
-        *(select_mode(q0[:, j], g[:, j], ranges[:, j], mode_threshold) for j in range(n_j)),
-        strict=True,
-    )
-    amplitude = np.asarray(amplitude)
-    scale = scale_factor(q0, g, np.asarray(modes), amplitude)
-    maps = linear_rollout_maps(basis, np.linspace(0.0, 1.0, grid_samples), substeps=2)
-    weights = np.empty((len(demos), n_j, n_kernels))
-    rmse = np.empty((len(demos), n_j))
-    residual = np.empty((len(demos), n_j))
-    for i, d in enumerate(demos):
-        weights[i] = fit_weights(d.s, d.qs, d.dq, d.ddq, q0[i], g[i], scale[i], basis)
-        rec = reconstruct(maps, d.s, q0[i], g[i], scale[i][:, None] * weights[i])
-        rmse[i] = np.sqrt(np.mean((rec - d.q.T) ** 2, axis=0))
-        residual[i] = np.abs(rec[-1] - g[i])
+    q0, g, ranges, taus = (np.stack(a) if k < 3 else list(a)
+                           for k, a in enumerate(zip(*map(demo_summary, demos), strict=True)))
+    model = subtask_model(demo_points, q0, g, ranges, taus, n_kernels, constants, alloc, crit,
+                          mode_threshold)
+    maps = model_maps(model, grid_samples)
+    weights, scale, rmse, residual = (
+        np.stack(a) for a in zip(*(fit_demo(d, model, maps) for d in demos), strict=True))
     return SubtaskFit(
-        basis, float(np.median([d.tau for d in demos])), tuple(modes), amplitude, pooled,
-        tuple(tuple(p) for p in points), q0, g, scale, weights, rmse, residual,
+        model.basis, model.tau, model.modes, model.amplitude, model.critical_points,
+        tuple(tuple(p) for p in demo_points), q0, g, scale, weights, rmse, residual,
     )

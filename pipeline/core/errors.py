@@ -46,6 +46,10 @@ class ComputationError(ExoLbdError, RuntimeError):
     """A step cannot produce a trustworthy result from valid inputs."""
 
 
+class ComputeBackendError(ComputationError):
+    """The configured compute backend (`params.yaml: compute`) cannot be reached or started."""
+
+
 class DMPError(InputError):
     """A DMP request that cannot be answered (bad shapes, too few samples, bad basis)."""
 

@@ -3,16 +3,17 @@
 Every section is a strict pydantic model (`extra="forbid"`): an unknown key, a wrong type or an
 out-of-range value raises `ParamsError` naming the key path, e.g. ``train.hidden: Input should be
 greater than 0``. The sections several stages share (``subject``, ``limits``, ``rerun``,
-``paths``) live here; each stage's own section lives in ``pipeline/<stage>/params.py`` as
-``SECTIONS``. A stage validates the sections it reads (`load_params`); ``python -m pipeline``
-validates the whole file first (`pipeline.cli.load_all_params`).
+``compute``, ``paths``) live here; each stage's own section lives in
+``pipeline/<stage>/params.py`` as ``SECTIONS``. A stage validates the sections it reads
+(`load_params`); ``python -m pipeline`` validates the whole file first
+(`pipeline.cli.load_all_params`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -77,6 +78,33 @@ class RerunParams(Section):
     application_id: str = "exo-lbd"
 
 
+class ComputeParams(Section):
+    """Where the per-trial work of simulate, ingest, segment and fit runs (`pipeline.core.compute`).
+
+    ``local``: joblib's process pool on this machine, each stage's own ``n_jobs``. ``dask``: a
+    `dask.distributed` cluster through joblib's Dask backend: the one at `scheduler_address`
+    (``tcp://host:8786``), or with ``null`` a `LocalCluster` of `n_workers` processes on
+    127.0.0.1 that the stage starts and stops. Outputs are byte-identical either way (tested).
+    """
+
+    backend: Literal["local", "dask"] = "local"
+    scheduler_address: str | None = None
+    n_workers: int = Field(default=2, ge=1, le=256)  # LocalCluster only
+    threads_per_worker: int = Field(default=1, ge=1, le=64)  # LocalCluster only
+    dashboard: bool = False  # LocalCluster only: its dashboard on 127.0.0.1 (a free port)
+
+    @model_validator(mode="after")
+    def _address_needs_dask(self) -> ComputeParams:
+        if self.scheduler_address is not None:
+            if self.backend != "dask":
+                raise ValueError("scheduler_address is set but backend is not 'dask'")
+            if "://" not in self.scheduler_address:
+                raise ValueError(
+                    f"scheduler_address {self.scheduler_address!r}: expected a URL such as "
+                    "tcp://10.0.0.5:8786")
+        return self
+
+
 class Paths(Section):
     """Where every stage reads and writes, relative to the repository root.
 
@@ -104,6 +132,7 @@ SHARED_SECTIONS: dict[str, type[Section]] = {
     "subject": Subject,
     "limits": Limits,
     "rerun": RerunParams,
+    "compute": ComputeParams,
     "paths": Paths,
 }
 

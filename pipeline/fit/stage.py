@@ -16,20 +16,24 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from joblib import Parallel, delayed
 
 from pipeline.core import dmp
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.schema import check_table
+from pipeline.core.stream import ParquetStream
 from pipeline.core.tasks import SUBTASK_IDS
 from pipeline.core.viz import (
     attach_warnings,
@@ -42,7 +46,7 @@ from pipeline.fit.params import SECTIONS, FitParams
 
 STAGE = "fit"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "fit", "rerun", "paths")
+PARAMS = ("seed", "fit", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 ALLOCATIONS = ("critical", "uniform", "uniform_eq7")
@@ -77,6 +81,12 @@ DMP_TABLE = {
     "rmse": "f",
     "critical_points": "O",
 }
+# Its Parquet types, fixed (a first chunk of rows without critical points must not decide them).
+DMP_ARROW = pa.schema(
+    [(c, pa.list_(pa.float64()) if c in ("weights", "critical_points")
+      else {"O": pa.large_string(), "i": pa.int64(), "f": pa.float64()}[k])
+     for c, k in DMP_TABLE.items()]
+)
 SEGMENTS = {"trial_id": "O", "subtask": "O", "t_start": "f", "t_end": "f"}
 EPISODE_KEYS = {"trial_id": "O", "task": "O", "position_index": "i", "repetition": "i"}
 
@@ -90,15 +100,27 @@ def _demo_samples(
     return tt - t0, np.stack([np.interp(tt, t, q[:, j]) for j in range(q.shape[1])], axis=1)
 
 
-def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[str, Any]]:
-    """Worker: read one trial, cut its subtasks, smooth them, find their critical points."""
+def _read_trial(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t (T,), q (T, J) and the gap flags (T,) of one trial table."""
     if not path.exists():
         raise FitInputError(f"{path}: missing trial table")
     df = pd.read_parquet(path)
     check_table(df, {"t": "f", **{j: "f" for j in JOINTS}}, str(path), finite=True)
     t, q = df["t"].to_numpy(float), df[list(JOINTS)].to_numpy(float)
     gap = df["gap"].to_numpy(bool) if "gap" in df else np.zeros(len(t), bool)
-    rate = 1.0 / float(np.median(np.diff(t)))
+    return t, q, gap
+
+
+def _cut(t: np.ndarray, q: np.ndarray, t0: float, t1: float, p: FitParams) -> dmp.Demo:
+    """The demonstration between t0 and t1 of a trial, smoothed (`dmp.prepare_demo`)."""
+    tt, qq = _demo_samples(t, q, t0, t1, 1.0 / float(np.median(np.diff(t))))
+    return dmp.prepare_demo(tt, qq, p.smooth_window_s, p.polyorder)
+
+
+def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[str, Any]]:
+    """Worker, pass 1: read one trial, cut its subtasks, smooth them, and return per
+    demonstration only its summary (critical points, q0, g, range, tau), not its samples."""
+    t, q, gap = _read_trial(path)
     crit = p.critical_settings()
     out = []
     for r in spans.itertuples():
@@ -106,67 +128,121 @@ def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[st
             # Interpolated across a dropout: not a demonstration to learn from.
             out.append({"trial_id": r.trial_id, "subtask": r.subtask, "skipped": "gap"})
             continue
-        tt, qq = _demo_samples(t, q, r.t_start, r.t_end, rate)
-        demo = dmp.prepare_demo(tt, qq, p.smooth_window_s, p.polyorder)
+        demo = _cut(t, q, r.t_start, r.t_end, p)
+        q0, g, ranges, tau = dmp.demo_summary(demo)
         out.append(
             {
                 "trial_id": r.trial_id,
                 "subtask": r.subtask,
                 "t_start": r.t_start,
-                "demo": demo,
+                "t_end": r.t_end,
                 "points": dmp.demo_critical_points(demo, crit),
+                "q0": q0,
+                "g": g,
+                "range": ranges,
+                "tau": tau,
             }
         )
     return out
 
 
-def fit_one_subtask(
-    demos: list[dmp.Demo], points: list, p: FitParams, n_kernels: int, allocation: str
-) -> dmp.SubtaskFit:
-    return dmp.fit_subtask(
-        demos,
-        n_kernels,
-        p.constants(),
-        p.allocation_settings(allocation),
-        p.critical_settings(),
-        p.mode_threshold,
-        p.grid_samples,
-        points,
+Variant = tuple[int, str]  # (kernel count, allocation)
+
+
+def subtask_models(
+    items: list[dict[str, Any]], p: FitParams, variants: list[Variant]
+) -> dict[Variant, dmp.SubtaskModel]:
+    """One subtask's shared model (basis, modes, amplitude) per variant, from the summaries."""
+    points = [it["points"] for it in items]
+    q0, g, ranges = (np.stack([it[k] for it in items]) for k in ("q0", "g", "range"))
+    taus = [it["tau"] for it in items]
+    return {
+        (n, alloc): dmp.subtask_model(points, q0, g, ranges, taus, n, p.constants(),
+                                      p.allocation_settings(alloc), p.critical_settings(),
+                                      p.mode_threshold)
+        for n, alloc in variants
+    }
+
+
+@dataclass
+class SubtaskResult:
+    """One subtask's fit with the stage's kernels, and the sweep's RMSE per variant."""
+
+    model: dmp.SubtaskModel
+    q0: np.ndarray  # (D, J)
+    g: np.ndarray
+    scale: np.ndarray  # (D, J)
+    weights: np.ndarray  # (D, J, N)
+    rmse: np.ndarray  # (D, J) [rad]
+    end_residual: np.ndarray  # (D, J) [rad]
+    sweep_rmse: dict[Variant, np.ndarray]  # (D, J) per sweep variant [rad]
+
+
+def fit_subtask_streamed(
+    items: list[dict[str, Any]],
+    paths: dict[str, Path],
+    models: dict[Variant, dmp.SubtaskModel],
+    main: Variant,
+    sweep: list[Variant],
+    p: FitParams,
+) -> SubtaskResult:
+    """Worker, pass 2: every demonstration of one subtask read again from its trial table, one
+    at a time, fitted with the main model and reconstructed with each sweep variant's.
+
+    Memory holds one demonstration and the rollout maps of this subtask's variants, whatever
+    the number of trials. The same numbers as `dmp.fit_subtask` on all demonstrations at once.
+    """
+    maps = {v: dmp.model_maps(m, p.grid_samples) for v, m in models.items()}
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("weights", "scale", "rmse", "residual")}
+    swept: dict[Variant, list[np.ndarray]] = {v: [] for v in sweep}
+    for it in items:
+        t, q, _ = _read_trial(paths[it["trial_id"]])
+        demo = _cut(t, q, it["t_start"], it["t_end"], p)
+        for v in dict.fromkeys([main, *sweep]):
+            weights, scale, rmse, residual = dmp.fit_demo(demo, models[v], maps[v])
+            if v == main:
+                for k, a in zip(out, (weights, scale, rmse, residual), strict=True):
+                    out[k].append(a)
+            if v in swept:
+                swept[v].append(rmse)
+    return SubtaskResult(
+        models[main],
+        np.stack([it["q0"] for it in items]),
+        np.stack([it["g"] for it in items]),
+        np.stack(out["scale"]),
+        np.stack(out["weights"]),
+        np.stack(out["rmse"]),
+        np.stack(out["residual"]),
+        {v: np.stack(r) for v, r in swept.items()},
     )
 
 
-def sweep_subtask(demos: list[dmp.Demo], points: list, p: FitParams) -> list[dict[str, Any]]:
-    """Median RMSE of one subtask's demonstrations per (kernel count, allocation)."""
-    rows = []
-    for n in p.sweep_kernels:
-        for alloc in ALLOCATIONS:
-            fit = fit_one_subtask(demos, points, p, n, alloc)
-            rows.append({"n_kernels": n, "allocation": alloc, "rmse": fit.rmse.reshape(-1)})
-    return rows
-
-
-def _tables(
-    sub: str, fit: dmp.SubtaskFit, items: list[dict[str, Any]], episodes: pd.DataFrame, p: FitParams
-) -> tuple[list[dict], list[dict]]:
-    c = fit.basis.constants
-    basis_rows = [
-        {
-            "subtask": sub,
-            "joint": jn,
-            "n_kernels": fit.basis.n_kernels,
-            "centres": fit.basis.centres[j].tolist(),
-            "widths": fit.basis.widths[j].tolist(),
-            "alpha_x": c.alpha_x,
-            "alpha_q": c.alpha_q,
-            "beta_q": c.beta_q,
-            "tau": fit.tau,
-            "mode": fit.modes[j],
-            "amplitude": float(fit.amplitude[j]),
-            "critical_points": fit.critical_points[j].tolist(),
-        }
-        for j, jn in enumerate(JOINTS)
-    ]
-    meta = episodes.set_index("trial_id")
+def _table(
+    sub: str, res: SubtaskResult, items: list[dict[str, Any]], meta: pd.DataFrame
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The basis rows and the dmp rows (one per demonstration and joint) of one subtask."""
+    m = res.model
+    c = m.basis.constants
+    basis_rows = pd.DataFrame(
+        [
+            {
+                "subtask": sub,
+                "joint": jn,
+                "n_kernels": m.basis.n_kernels,
+                "centres": m.basis.centres[j].tolist(),
+                "widths": m.basis.widths[j].tolist(),
+                "alpha_x": c.alpha_x,
+                "alpha_q": c.alpha_q,
+                "beta_q": c.beta_q,
+                "tau": m.tau,
+                "mode": m.modes[j],
+                "amplitude": float(m.amplitude[j]),
+                "critical_points": m.critical_points[j].tolist(),
+            }
+            for j, jn in enumerate(JOINTS)
+        ],
+        columns=list(BASIS),
+    )
     dmp_rows = []
     for i, it in enumerate(items):
         ep = meta.loc[it["trial_id"]]
@@ -179,17 +255,17 @@ def _tables(
                     "repetition": int(ep["repetition"]),
                     "subtask": sub,
                     "joint": jn,
-                    "q0": float(fit.q0[i, j]),
-                    "g": float(fit.g[i, j]),
-                    "tau": float(it["demo"].tau),
-                    "mode": fit.modes[j],
-                    "scale": float(fit.scale[i, j]),
-                    "weights": fit.weights[i, j].tolist(),
-                    "rmse": float(fit.rmse[i, j]),
+                    "q0": float(res.q0[i, j]),
+                    "g": float(res.g[i, j]),
+                    "tau": float(it["tau"]),
+                    "mode": m.modes[j],
+                    "scale": float(res.scale[i, j]),
+                    "weights": res.weights[i, j].tolist(),
+                    "rmse": float(res.rmse[i, j]),
                     "critical_points": it["points"][j].tolist(),
                 }
             )
-    return basis_rows, dmp_rows
+    return basis_rows, pd.DataFrame(dmp_rows, columns=list(DMP_TABLE))
 
 
 def _blueprint(trials: list[str], subtasks: list[str]) -> rrb.Blueprint:
@@ -220,14 +296,14 @@ def _blueprint(trials: list[str], subtasks: list[str]) -> rrb.Blueprint:
     )
 
 
-def _record_kernels(rec: rr.RecordingStream, sub: str, fit: dmp.SubtaskFit) -> None:
+def _record_kernels(rec: rr.RecordingStream, sub: str, model: dmp.SubtaskModel) -> None:
     x = np.linspace(0.0, 1.0, 400)
     for j, jn in enumerate(JOINTS):
-        psi = dmp.kernels(x, fit.basis.centres[j], fit.basis.widths[j])  # (T, N)
+        psi = dmp.kernels(x, model.basis.centres[j], model.basis.widths[j])  # (T, N)
         # Phase on the horizontal axis, activation ×100 so the plot is not a flat line.
         strips = [np.stack([100 * x, -100 * psi[:, i]], axis=1) for i in range(psi.shape[1])]
         rec.log(f"kernels/{sub}/{jn}/psi", rr.LineStrips2D(strips), static=True)
-        cp_x = dmp.phase(fit.critical_points[j], fit.basis.constants.alpha_x)
+        cp_x = dmp.phase(model.critical_points[j], model.basis.constants.alpha_x)
         rec.log(
             f"kernels/{sub}/{jn}/critical_points",
             rr.Points2D(
@@ -240,18 +316,20 @@ def _record_kernels(rec: rr.RecordingStream, sub: str, fit: dmp.SubtaskFit) -> N
 def _record_trial(
     rec: rr.RecordingStream,
     tid: str,
-    fits: dict[str, dmp.SubtaskFit],
+    path: Path,
+    results: dict[str, SubtaskResult],
     items: dict[tuple[str, str], tuple[int, dict]],
     p: FitParams,
 ) -> None:
-    for sub, fit in fits.items():
+    t_trial, q_trial, _ = _read_trial(path)
+    for sub, res in results.items():
         if (tid, sub) not in items:
             continue
         i, it = items[(tid, sub)]
-        demo: dmp.Demo = it["demo"]
-        maps = dmp.linear_rollout_maps(fit.basis, np.linspace(0, 1, p.grid_samples), substeps=2)
+        demo = _cut(t_trial, q_trial, it["t_start"], it["t_end"], p)
+        maps = dmp.model_maps(res.model, p.grid_samples)
         rec_q = dmp.reconstruct(
-            maps, demo.s, fit.q0[i], fit.g[i], fit.scale[i][:, None] * fit.weights[i]
+            maps, demo.s, res.q0[i], res.g[i], res.scale[i][:, None] * res.weights[i]
         )
         t = it["t_start"] + demo.s * demo.tau
         for j, jn in enumerate(JOINTS):
@@ -295,74 +373,82 @@ def main(argv: list[str] | None = None) -> int:
     trials = sorted(spans["trial_id"].unique())
     log.info("fitting %d trials, %d demonstrations (n_jobs=%d)", len(trials), len(spans), p.n_jobs)
 
+    data_dir = worker_path(paths["interim"] / "data")
+    trial_paths = {tid: data_dir / f"{tid}.parquet" for tid in trials}
     groups = dict(tuple(spans.groupby("trial_id")))
-    jobs = (
-        delayed(prepare_trial)(paths["interim"] / "data" / f"{tid}.parquet", groups[tid], p)
-        for tid in trials
-    )
-    prepared = [
-        it
-        for res in progress(
-            Parallel(n_jobs=p.n_jobs, return_as="generator")(jobs),
-            desc=f"{STAGE}: demos",
-            total=len(trials),
+    main_variant: Variant = (p.n_kernels, p.allocation)
+    sweep_variants: list[Variant] = [(n, a) for n in p.sweep_kernels for a in ALLOCATIONS]
+    with parallel_backend(params.compute, p.n_jobs) as engine:
+        log.info("per-trial work on %s", engine)
+        # Pass 1, over trials: each demonstration's summary (critical points, q0, g, range, tau).
+        jobs = (delayed(prepare_trial)(trial_paths[tid], groups[tid], p) for tid in trials)
+        prepared = [
+            it
+            for res in progress(
+                Parallel(return_as="generator")(jobs), desc=f"{STAGE}: demos", total=len(trials)
+            )
+            for it in res
+        ]
+        skipped = [it for it in prepared if "skipped" in it]
+        for it in skipped:
+            log.warning(
+                "%s %s: skipped, the subtask spans a data gap (ingest.max_gap_s)",
+                it["trial_id"],
+                it["subtask"],
+            )
+        by_sub: dict[str, list[dict[str, Any]]] = {}
+        for it in prepared:
+            if "skipped" not in it:
+                by_sub.setdefault(it["subtask"], []).append(it)
+        subtasks = [s for s in SUBTASK_IDS if s in by_sub]
+        variants = list(dict.fromkeys([main_variant, *sweep_variants]))
+        models = {s: subtask_models(by_sub[s], p, variants) for s in subtasks}
+        # Pass 2, over subtasks: every demonstration fitted, one at a time, read again.
+        log.info("fit + kernel-count sweep %s x %s", p.sweep_kernels, ALLOCATIONS)
+        jobs = (
+            delayed(fit_subtask_streamed)(
+                by_sub[s], trial_paths, models[s], main_variant, sweep_variants, p
+            )
+            for s in subtasks
         )
-        for it in res
-    ]
-    skipped = [it for it in prepared if "skipped" in it]
-    for it in skipped:
-        log.warning(
-            "%s %s: skipped, the subtask spans a data gap (ingest.max_gap_s)",
-            it["trial_id"],
-            it["subtask"],
+        results = dict(
+            zip(
+                subtasks,
+                progress(Parallel(return_as="generator")(jobs), f"{STAGE}: fit", len(subtasks)),
+                strict=True,
+            )
         )
-    by_sub: dict[str, list[dict[str, Any]]] = {}
-    for it in prepared:
-        if "skipped" not in it:
-            by_sub.setdefault(it["subtask"], []).append(it)
-    subtasks = [s for s in SUBTASK_IDS if s in by_sub]
 
-    def demos_of(sub: str) -> tuple[list[dmp.Demo], list]:
-        return [it["demo"] for it in by_sub[sub]], [it["points"] for it in by_sub[sub]]
-
-    fit_list = Parallel(n_jobs=p.n_jobs)(
-        delayed(fit_one_subtask)(*demos_of(s), p, p.n_kernels, p.allocation) for s in subtasks
-    )
-    fits = dict(zip(subtasks, fit_list, strict=True))
-    basis_rows, dmp_rows = [], []
-    for sub in subtasks:
-        b, d = _tables(sub, fits[sub], by_sub[sub], episodes, p)
-        basis_rows += b
-        dmp_rows += d
-    basis_table = pd.DataFrame(basis_rows, columns=list(BASIS))
-    dmp_table = pd.DataFrame(dmp_rows, columns=list(DMP_TABLE))
-    check_table(basis_table, BASIS, str(paths["fit"] / "basis.parquet"), extra=[], finite=True)
-    check_table(dmp_table, DMP_TABLE, str(paths["fit"] / "dmp.parquet"), extra=[], finite=True)
+    meta = episodes.set_index("trial_id")
     paths["fit"].mkdir(parents=True, exist_ok=True)
+    basis_parts, rmse_parts = [], []
+    with ParquetStream(paths["fit"] / "dmp.parquet", compression="snappy",
+                       schema=DMP_ARROW) as dmp_out:
+        for sub in subtasks:
+            b, d = _table(sub, results[sub], by_sub[sub], meta)
+            check_table(d, DMP_TABLE, str(paths["fit"] / "dmp.parquet"), extra=[], finite=True)
+            dmp_out.write(d)
+            basis_parts.append(b)
+            rmse_parts.append(d[["subtask", "joint", "rmse"]])
+    basis_table = pd.concat(basis_parts, ignore_index=True)
+    check_table(basis_table, BASIS, str(paths["fit"] / "basis.parquet"), extra=[], finite=True)
     basis_table.to_parquet(paths["fit"] / "basis.parquet", index=False)
-    dmp_table.to_parquet(paths["fit"] / "dmp.parquet", index=False)
+    rmse_table = pd.concat(rmse_parts, ignore_index=True)
 
-    log.info("kernel-count sweep %s x %s", p.sweep_kernels, ALLOCATIONS)
-    sweep_parts = Parallel(n_jobs=p.n_jobs)(
-        delayed(sweep_subtask)(*demos_of(s), p) for s in progress(subtasks, f"{STAGE}: sweep")
-    )
-    sweep: dict[tuple[int, str], list[np.ndarray]] = {}
-    for part in sweep_parts:
-        for row in part:
-            sweep.setdefault((row["n_kernels"], row["allocation"]), []).append(row["rmse"])
     plot_rows = []
     for n in p.sweep_kernels:
         row: dict[str, Any] = {"n_kernels": n}
         for alloc in ALLOCATIONS:
-            row[f"{alloc}_rmse_deg"] = float(
-                np.degrees(np.median(np.concatenate(sweep[(n, alloc)])))
+            rmse = np.concatenate(
+                [results[s].sweep_rmse[(n, alloc)].reshape(-1) for s in subtasks]
             )
+            row[f"{alloc}_rmse_deg"] = float(np.degrees(np.median(rmse)))
         plot_rows.append(row)
     paths["reports"].mkdir(parents=True, exist_ok=True)
     pd.DataFrame(plot_rows).to_csv(paths["reports"] / "fit_kernels.csv", index=False)
 
-    rmse_deg = np.degrees(dmp_table["rmse"].to_numpy())
-    residual = np.degrees(np.concatenate([f.end_residual.reshape(-1) for f in fits.values()]))
+    rmse_deg = np.degrees(rmse_table["rmse"].to_numpy())
+    residual = np.degrees(np.concatenate([r.end_residual.reshape(-1) for r in results.values()]))
     modes = basis_table["mode"].value_counts().to_dict()
     metrics: dict[str, Any] = {
         "n_demonstrations": len(spans) - len(skipped),
@@ -374,10 +460,10 @@ def main(argv: list[str] | None = None) -> int:
         "rmse_deg_p95": float(np.percentile(rmse_deg, 95)),
         "rmse_deg_max": float(rmse_deg.max()),
         "rmse_deg_median_by_joint": {
-            j: float(np.median(np.degrees(g["rmse"]))) for j, g in dmp_table.groupby("joint")
+            j: float(np.median(np.degrees(g["rmse"]))) for j, g in rmse_table.groupby("joint")
         },
         "rmse_deg_median_by_subtask": {
-            s: float(np.median(np.degrees(g["rmse"]))) for s, g in dmp_table.groupby("subtask")
+            s: float(np.median(np.degrees(g["rmse"]))) for s, g in rmse_table.groupby("subtask")
         },
         "end_residual_deg_median": float(np.median(residual)),
         "end_residual_deg_p95": float(np.percentile(residual, 95)),
@@ -416,14 +502,14 @@ def main(argv: list[str] | None = None) -> int:
         handler = attach_warnings(rec)
         try:
             for sub in subtasks:
-                _record_kernels(rec, sub, fits[sub])
+                _record_kernels(rec, sub, results[sub].model)
             index = {
                 (it["trial_id"], sub): (i, it)
                 for sub in subtasks
                 for i, it in enumerate(by_sub[sub])
             }
             for tid in sample:
-                _record_trial(rec, tid, fits, index, p)
+                _record_trial(rec, tid, trial_paths[tid], results, index, p)
         finally:
             logging.getLogger().removeHandler(handler)
             close_recording(rec)

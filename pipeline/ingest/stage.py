@@ -13,6 +13,7 @@ with its reason; the stage fails only when the quarantined share exceeds
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import shutil
@@ -30,8 +31,10 @@ from joblib import Parallel, delayed
 
 from pipeline.core import kinematics as kin
 from pipeline.core import schema
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
+from pipeline.core.stream import ParquetStream, iter_groups
 from pipeline.core.tasks import TASKS
 from pipeline.core.viz import (
     attach_warnings,
@@ -53,7 +56,7 @@ from pipeline.ingest.trial import assemble_trial, clock_error_s, wps_rmse
 
 STAGE = "ingest"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "ingest", "rerun", "paths")
+PARAMS = ("seed", "ingest", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 FEATURES = [c for c in schema.TRIAL if c != "gap"]
@@ -126,18 +129,45 @@ def load_manifest(raw: Path, cfg: IngestParams) -> tuple[pd.DataFrame, list[Quar
 
 
 def load_truth(raw: Path) -> dict[str, Any] | None:
-    """Simulated ground truth (`data/raw/truth/`), or None for real recordings."""
+    """Simulated ground truth (`data/raw/truth/`), or None for real recordings.
+
+    The per-trial clock truth is read whole (a row per trial); the joint truth (a row per
+    sample) is not: ``"joints"`` is a `TruthJoints` that streams it in file order.
+    """
     truth_dir = raw / "truth"
     if not (truth_dir / "joints.parquet").is_file():
         return None
-    joints = pd.read_parquet(truth_dir / "joints.parquet", columns=["trial_id", "t", "wPS"])
     clock = pd.read_parquet(truth_dir / "clock.parquet").set_index("trial_id")
-    return {
-        "joints": {
-            k: (g["t"].to_numpy(), g["wPS"].to_numpy()) for k, g in joints.groupby("trial_id")
-        },
-        "clock": clock,
-    }
+    return {"joints": TruthJoints(truth_dir / "joints.parquet"), "clock": clock}
+
+
+class TruthJoints:
+    """The true wPS (t, wPS) of each trial, read from ``truth/joints.parquet`` one trial at a
+    time in file order (simulate writes it in manifest order, so this holds one trial).
+
+    `take(tid)` returns that trial's arrays, or None when the file has none; trials passed over
+    on the way are kept until asked for (a file in another order costs memory, never results).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._groups = iter_groups(path, "trial_id", ["t", "wPS"])
+        self._waiting: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._done = False
+
+    def take(self, tid: str) -> tuple[np.ndarray, np.ndarray] | None:
+        while tid not in self._waiting and not self._done:
+            try:
+                key, rows = next(self._groups)
+            except StopIteration:
+                self._done = True
+                break
+            arrays = (rows["t"].to_numpy(), rows["wPS"].to_numpy())
+            if key in self._waiting:  # a trial in two runs of rows: join them
+                prev = self._waiting[key]
+                arrays = (np.concatenate([prev[0], arrays[0]]),
+                          np.concatenate([prev[1], arrays[1]]))
+            self._waiting[key] = arrays
+        return self._waiting.pop(tid, None)
 
 
 # ------------------------------------------------------------------------------- worker
@@ -165,8 +195,18 @@ def process_trial(
     cfg: IngestParams,
     truth: dict[str, Any] | None,
     record: bool,
+    root: Path | None = None,
 ) -> dict[str, Any]:
-    """Read, align and write one trial; return its summary (or its quarantine reason)."""
+    """Read, align and write one trial; return its summary (or its quarantine reason).
+
+    `root`: the stage's working directory when `raw` and `data_dir` are relative to it (a worker
+    elsewhere, e.g. on a Dask cluster, opens ``root / raw``); reasons name files as ``raw/...``.
+    """
+    if root is not None:
+        out = process_trial(row, root / raw, root / data_dir, cfg, truth, record)
+        if "quarantine" in out:
+            out["quarantine"] = _relative_to(out["quarantine"], root)
+        return out
     tid = row["trial_id"]
     nesm_path, imu_path = raw / row["nesm_path"], raw / row["imu_path"]
     objects = TASKS[row["task"]].objects
@@ -238,6 +278,13 @@ def process_trial(
             "truth": truth["joints"].get(tid) if truth else None,
         }
     return out
+
+
+def _relative_to(reason: QuarantineReason, root: Path) -> QuarantineReason:
+    """`reason` with ``root/`` taken off the file names it holds (as the stage names them)."""
+    prefix = str(root).rstrip("/") + "/"
+    return dataclasses.replace(
+        reason, file=reason.file.replace(prefix, ""), reason=reason.reason.replace(prefix, ""))
 
 
 # -------------------------------------------------------------------------------- rerun
@@ -379,45 +426,45 @@ def main(argv: list[str] | None = None) -> int:
         record.append(seen[task] < n_rec)
         seen[task] += 1
     rows = manifest.to_dict("records")
+    root = worker_path(".")
     jobs = (
         delayed(process_trial)(
-            row, raw, out / "data", cfg, _truth_for(truth, row["trial_id"]), rec_it
+            row, raw, out / "data", cfg, _truth_for(truth, row["trial_id"]), rec_it, root
         )
         for row, rec_it in zip(rows, record, strict=True)
     )
-    runner = Parallel(n_jobs=cfg.n_jobs, return_as="generator", batch_size=2)
-    episodes, events, stats, samples = [], [], {}, {}
+    episodes, stats, samples = [], {}, {}
     metrics_rows: list[dict[str, Any]] = []
-    for res in progress(runner(jobs), desc=STAGE, total=len(rows)):
-        if "quarantine" in res:
-            reasons.append(res["quarantine"])
-            log.warning("quarantined %s: %s", res["trial_id"], res["quarantine"].reason)
-            continue
-        episodes.append(res["episode"])
-        events.append(res["events"])
-        for col, (n, s, ss, lo, hi) in res["stats"].items():
-            acc = stats.setdefault(col, [0.0, 0.0, 0.0, np.inf, -np.inf])
-            acc[0] += n
-            acc[1] += s
-            acc[2] += ss
-            acc[3] = min(acc[3], lo)
-            acc[4] = max(acc[4], hi)
-        if "record" in res:
-            samples[res["trial_id"]] = res.pop("record")
-        metrics_rows.append(
-            {k: v for k, v in res.items() if k not in ("episode", "events", "stats")}
-        )
+    events = ParquetStream(out / "meta/events.parquet", compression="snappy",
+                           empty=pd.DataFrame({"trial_id": [], "t": [], "event": []}))
+    with parallel_backend(params.compute, cfg.n_jobs) as engine, events:
+        log.info("per-trial work on %s", engine)
+        runner = Parallel(return_as="generator", batch_size=2)
+        for res in progress(runner(jobs), desc=STAGE, total=len(rows)):
+            if "quarantine" in res:
+                reasons.append(res["quarantine"])
+                log.warning("quarantined %s: %s", res["trial_id"], res["quarantine"].reason)
+                continue
+            episodes.append(res["episode"])
+            if len(res["events"]):
+                events.write(res["events"])
+            for col, (n, s, ss, lo, hi) in res["stats"].items():
+                acc = stats.setdefault(col, [0.0, 0.0, 0.0, np.inf, -np.inf])
+                acc[0] += n
+                acc[1] += s
+                acc[2] += ss
+                acc[3] = min(acc[3], lo)
+                acc[4] = max(acc[4], hi)
+            if "record" in res:
+                samples[res["trial_id"]] = res.pop("record")
+            metrics_rows.append(
+                {k: v for k, v in res.items() if k not in ("episode", "events", "stats")}
+            )
 
     episodes_df = pd.DataFrame(episodes)
     if len(episodes_df):
         schema.check_table(episodes_df, schema.EPISODES, "meta/episodes.parquet")
-    events_df = (
-        pd.concat(events, ignore_index=True)
-        if events
-        else pd.DataFrame({"trial_id": [], "t": [], "event": []})
-    )
     episodes_df.to_parquet(out / "meta/episodes.parquet", index=False)
-    events_df.to_parquet(out / "meta/events.parquet", index=False)
     feature_stats = {}
     for col, (n, s, ss, lo, hi) in stats.items():
         mean = s / n
@@ -566,6 +613,7 @@ def _truth_for(truth: dict[str, Any] | None, tid: str) -> dict[str, Any] | None:
     """Only this trial's truth goes to the worker (streaming: no dataset-sized arguments)."""
     if truth is None:
         return None
-    joints = {tid: truth["joints"][tid]} if tid in truth["joints"] else {}
+    wps = truth["joints"].take(tid)
+    joints = {tid: wps} if wps is not None else {}
     clock = truth["clock"].loc[[tid]] if tid in truth["clock"].index else truth["clock"].iloc[:0]
     return {"joints": joints, "clock": clock}

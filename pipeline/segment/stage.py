@@ -22,6 +22,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from joblib import Parallel, delayed
 
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
@@ -39,7 +40,7 @@ from pipeline.segment.params import SECTIONS
 
 STAGE = "segment"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "segment", "rerun", "paths")
+PARAMS = ("seed", "segment", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 COLUMNS = ["trial_id", "task", "subtask", "t_start", "t_end", "method"]
@@ -220,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     empty = pd.DataFrame(columns=["trial_id", "t", "event"])
     log.info("segmenting %d trials (n_jobs=%d)", len(episodes), p.n_jobs)
 
-    data_dir = paths["interim"] / "data"
+    data_dir = worker_path(paths["interim"] / "data")
     jobs = (
         delayed(segment_trial)(
             r.trial_id,
@@ -232,11 +233,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         for r in episodes.itertuples()
     )
-    results = list(
-        progress(
-            Parallel(n_jobs=p.n_jobs, return_as="generator")(jobs), desc=STAGE, total=len(episodes)
-        )
-    )
+    with parallel_backend(params.compute, p.n_jobs) as engine:
+        log.info("per-trial work on %s", engine)
+        runner = Parallel(return_as="generator")
+        results = list(progress(runner(jobs), desc=STAGE, total=len(episodes)))
     rows = [row for res in results for row in res["rows"]]
     failures = {
         f"{res['trial_id']}:{m}": msg for res in results for m, msg in res["failures"].items()

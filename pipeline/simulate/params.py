@@ -171,6 +171,11 @@ class Gca(Section):
 
 class ProtocolParams(Section):
     repetitions: int = Field(ge=1, le=20)
+    # Demonstrating volunteers, each performing the whole protocol (a multi-subject dataset for
+    # the scale benchmark). All share `subject`'s arm lengths: the networks take no arm-length
+    # input, so volunteers of other sizes would need one (docs/scale.md). Ids: subject_id, then
+    # subject_id-02, -03, ...; trial ids of volunteer k >= 2 start with s<k>- (s02-drink-...).
+    subjects: int = Field(default=1, ge=1, le=100)
     # Small profile for tests: keep this many positions per task (evenly spread over the list);
     # null keeps the whole protocol.
     positions_per_task: int | None = Field(default=None, ge=1)

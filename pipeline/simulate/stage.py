@@ -10,6 +10,7 @@ import json
 import logging
 import shutil
 from collections import Counter
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +21,10 @@ import rerun.blueprint as rrb
 from joblib import Parallel, delayed
 
 from pipeline.core import kinematics as kin
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import Params, load_params, stage_sections
+from pipeline.core.stream import ParquetStream
 from pipeline.core.viz import arm_segments, close_recording, log_scalars_over_time, open_recording
 from pipeline.simulate import scene as sc
 from pipeline.simulate.params import SECTIONS
@@ -36,9 +39,10 @@ from pipeline.simulate.writers import write_imu_mcap, write_nesm_log
 
 STAGE = "simulate"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "subject", "limits", "sim", "protocol", "rerun", "paths")
+PARAMS = ("seed", "subject", "limits", "sim", "protocol", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
+TRUTH_TABLES = ("joints", "boundaries", "clock", "objects")  # data/raw/truth/<table>.parquet
 MANIFEST_COLUMNS = [
     "trial_id",
     "subject_id",
@@ -52,51 +56,60 @@ MANIFEST_COLUMNS = [
 ]
 
 
+def subject_ids(subject_id: str, n: int) -> list[str]:
+    """Ids of `n` demonstrating volunteers: `subject_id`, then ``subject_id-02``, ... ."""
+    return [subject_id] + [f"{subject_id}-{k:02d}" for k in range(2, n + 1)]
+
+
 def trial_specs(params: Params, positions: pd.DataFrame) -> tuple[list[TrialSpec], pd.DataFrame]:
-    """Every trial of the protocol (task, position, repetition order) and the manifest."""
+    """Every trial of the protocol (volunteer, task, position, repetition order), the manifest."""
     protocol, sim, subject = params.protocol, params.sim, params.subject
     scene = sc.Scene.from_params(protocol)
     chosen = sc.subsample(positions, protocol.positions_per_task)
     specs, rows = [], []
     index = 0
-    for task in protocol.tasks:
-        for _, row in chosen[chosen["task"] == task].iterrows():
-            objects = {o: np.array([row[f"{o}_{a}"] for a in "xyz"]) for o in sc.TASK_OBJECTS[task]}
-            targets = sc.wrist_targets(row, task, scene)
-            for rep in range(1, protocol.repetitions + 1):
-                pos = int(row["position_index"])
-                trial_id = f"{task}-p{pos:02d}-r{rep}"
-                fmt = sim.formats[index % len(sim.formats)]
-                nesm_path = f"nesm/{trial_id}.bag" if fmt == "ros1" else f"nesm/{trial_id}"
-                specs.append(
-                    TrialSpec(
-                        trial_id=trial_id,
-                        trial_index=index,
-                        task=task,
-                        position_index=pos,
-                        repetition=rep,
-                        subject_id=subject.subject_id,
-                        upper_arm=subject.upper_arm_m,
-                        forearm=subject.forearm_m,
-                        objects=objects,
-                        targets=targets,
-                        t0_ns=(sim.nesm_epoch_s + index * sim.trial_spacing_s) * 1_000_000_000,
+    for k, subject_id in enumerate(subject_ids(subject.subject_id, protocol.subjects), start=1):
+        prefix = "" if k == 1 else f"s{k:02d}-"
+        for task in protocol.tasks:
+            for _, row in chosen[chosen["task"] == task].iterrows():
+                objects = {
+                    o: np.array([row[f"{o}_{a}"] for a in "xyz"]) for o in sc.TASK_OBJECTS[task]
+                }
+                targets = sc.wrist_targets(row, task, scene)
+                for rep in range(1, protocol.repetitions + 1):
+                    pos = int(row["position_index"])
+                    trial_id = f"{prefix}{task}-p{pos:02d}-r{rep}"
+                    fmt = sim.formats[index % len(sim.formats)]
+                    nesm_path = f"nesm/{trial_id}.bag" if fmt == "ros1" else f"nesm/{trial_id}"
+                    specs.append(
+                        TrialSpec(
+                            trial_id=trial_id,
+                            trial_index=index,
+                            task=task,
+                            position_index=pos,
+                            repetition=rep,
+                            subject_id=subject_id,
+                            upper_arm=subject.upper_arm_m,
+                            forearm=subject.forearm_m,
+                            objects=objects,
+                            targets=targets,
+                            t0_ns=(sim.nesm_epoch_s + index * sim.trial_spacing_s) * 1_000_000_000,
+                        )
                     )
-                )
-                rows.append(
-                    (
-                        trial_id,
-                        subject.subject_id,
-                        subject.upper_arm_m,
-                        subject.forearm_m,
-                        task,
-                        pos,
-                        rep,
-                        nesm_path,
-                        f"imu/{trial_id}.mcap",
+                    rows.append(
+                        (
+                            trial_id,
+                            subject_id,
+                            subject.upper_arm_m,
+                            subject.forearm_m,
+                            task,
+                            pos,
+                            rep,
+                            nesm_path,
+                            f"imu/{trial_id}.mcap",
+                        )
                     )
-                )
-                index += 1
+                    index += 1
     return specs, pd.DataFrame(rows, columns=MANIFEST_COLUMNS)
 
 
@@ -213,11 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     evaluation = sc.eval_positions(params.protocol, params.seed)
     specs, manifest = trial_specs(params, train)
     log.info(
-        "simulating %d trials (%s) into %s with %d jobs",
+        "simulating %d trials (%s) into %s",
         len(specs),
         dict(Counter(s.task for s in specs)),
         out,
-        params.sim.n_jobs,
     )
 
     if out.exists():
@@ -235,25 +247,34 @@ def main(argv: list[str] | None = None) -> int:
     for s in specs:
         keep.append(seen[s.task] < n_rec)
         seen[s.task] += 1
+    # Streamed: each trial's truth goes to its file as the trial comes back (in trial order),
+    # so memory holds a few trials, not the dataset.
     jobs = (
-        delayed(_run_trial)(s, params, out, row.nesm_path, row.imu_path, k)
+        delayed(_run_trial)(s, params, worker_path(out), row.nesm_path, row.imu_path, k)
         for s, row, k in zip(specs, manifest.itertuples(), keep, strict=True)
     )
-    runner = Parallel(n_jobs=params.sim.n_jobs, return_as="generator", batch_size=4)
-    results = list(progress(runner(jobs), desc=STAGE, total=len(specs)))
+    stats_rows, formats, samples = [], [], []
+    truth = [(t, ParquetStream(out / f"truth/{t}.parquet")) for t in TRUTH_TABLES]
+    with parallel_backend(params.compute, params.sim.n_jobs) as engine, ExitStack() as stack:
+        log.info("per-trial work on %s", engine)
+        for _, stream in truth:
+            stack.enter_context(stream)
+        runner = Parallel(return_as="generator", batch_size=4)
+        results = progress(runner(jobs), desc=STAGE, total=len(specs))
+        for spec, r in zip(specs, results, strict=True):
+            for table, stream in truth:
+                stream.write(r[table])
+            stats_rows.append(r["stats"])
+            formats.append(r["format"])
+            if r["plan"] is not None:
+                samples.append((spec, r["plan"]))
 
     manifest.to_csv(out / "trials.csv", index=False, float_format="%.6g")
-    for table in ("joints", "boundaries", "clock", "objects"):
-        _write_parquet(
-            pd.concat([r[table] for r in results], ignore_index=True),
-            out / f"truth/{table}.parquet",
-        )
-
-    stats = pd.DataFrame([r["stats"] for r in results])
+    stats = pd.DataFrame(stats_rows)
     metrics = {
-        "n_trials": len(results),
+        "n_trials": len(stats),
         "trials_per_task": dict(Counter(s.task for s in specs)),
-        "trials_per_format": dict(Counter(r["format"] for r in results)),
+        "trials_per_format": dict(Counter(formats)),
         "messages": int(stats["messages"].sum()),
         "dropped": int(stats["dropped"].sum()),
         "duplicated": int(stats["duplicated"].sum()),
@@ -277,9 +298,5 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     if n_rec:
-        _record(
-            params,
-            [(s, r["plan"]) for s, r in zip(specs, results, strict=True) if r["plan"] is not None],
-            paths["reports"] / "rerun",
-        )
+        _record(params, samples, paths["reports"] / "rerun")
     return 0
