@@ -266,7 +266,9 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   aoti: true
   compile_threads: 1
   parity_tolerance_rad: 1.0e-6
-  parity_chunk: 128          # rows per call (the planner gathers per-row rollout maps)
+  parity_chunk: 128          # rows per reference call (the planner gathers per-row rollout maps)
+  parity_jobs: 2             # reference threads, each feeding its own fresh child process
+  parity_pt2_every: 8        # AOTI package on every request; the .pt2 on every 8th batch too
   rerun_positions_per_task: 2
 
 compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)

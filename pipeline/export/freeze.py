@@ -226,38 +226,59 @@ def write_artifact_files(out_dir: Path, manifest: dict[str, Any]) -> dict[str, A
 # --------------------------------------------------------------------------------------------
 
 # Runs with `python -S` and only torch's site-packages on sys.path: the editable install of this
-# project is not importable, so the artifact is proven to load without project code.
+# project is not importable, so the artifact is proven to load without project code. It loads the
+# `.pt2` program and, when given, the AOTInductor package (compiled C++, batch 1), and answers
+# each request file with the outputs of the programs it names: "pt2" runs the exported program
+# on the whole batch, "aoti" runs the compiled package on it row by row (its batch is 1).
 _CHILD = r"""
 import importlib.util, sys
-sys.path.append(sys.argv[2])
+sys.path.append(sys.argv[1])
 import torch
 torch.set_num_threads(1)
 project = importlib.util.find_spec("pipeline") is not None
-module = torch.export.load(sys.argv[1]).module()
-print("ready project_importable=%d" % project, flush=True)
+module = torch.export.load(sys.argv[2]).module()
+aoti = torch._inductor.aoti_load_package(sys.argv[3]) if sys.argv[3] != "-" else None
+print("ready project_importable=%d aoti=%d" % (project, aoti is not None), flush=True)
+
+def run_aoti(inputs):
+    rows = [aoti(*(t[i:i + 1] for t in inputs)) for i in range(inputs[0].shape[0])]
+    return tuple(torch.cat([r[k] for r in rows]) for k in range(4))
+
 for line in sys.stdin:
-    src, dst = line.split()
+    src, dst, names = line.split()
     inputs = torch.load(src)
+    out = {}
     with torch.no_grad():
-        q, qd, n_valid, status = module(*inputs)
-    torch.save({"q": q, "qd": qd, "n_valid": n_valid, "status": status}, dst)
+        for name in names.split(","):
+            q, qd, n_valid, status = run_aoti(inputs) if name == "aoti" else module(*inputs)
+            out[name] = {"q": q, "qd": qd, "n_valid": n_valid, "status": status}
+    torch.save(out, dst)
     print("done", flush=True)
 """
 
+PROGRAMS = ("pt2", "aoti")
+
 
 class FreshProcessPlanner:
-    """The exported `.pt2` run in a child process: cwd elsewhere, no project on sys.path.
+    """The frozen artifact run in a child process: cwd elsewhere, no project on sys.path.
 
-    Use as a context manager; ``run(inputs)`` ships tensors through files in the child's cwd.
+    Loads the `.pt2` program and, if `aoti_path` is given, the AOTInductor package. Use as a
+    context manager. ``submit(inputs, programs)`` ships a batch of requests through a file in the
+    child's cwd and returns at once (the child works while the caller does); ``result()`` waits
+    for the oldest submitted batch: ``{program: {"q", "qd", "n_valid", "status"}}``. ``run`` is
+    submit + result, of the `.pt2` program only (returns its outputs).
     """
 
-    def __init__(self, pt2_path: Path, workdir: Path | None = None) -> None:
+    def __init__(self, pt2_path: Path, workdir: Path | None = None,
+                 aoti_path: Path | None = None) -> None:
         self.pt2_path = Path(pt2_path).resolve()
+        self.aoti_path = None if aoti_path is None else Path(aoti_path).resolve()
         self._tmp = tempfile.TemporaryDirectory(prefix="exo-lbd-parity-", dir=workdir)
         self.cwd = Path(self._tmp.name)
         self.project_importable: bool | None = None
         self._proc: subprocess.Popen[str] | None = None
         self._n = 0
+        self._pending: list[tuple[int, Path, Path]] = []
 
     def __enter__(self) -> FreshProcessPlanner:
         site = str(Path(torch.__file__).resolve().parents[1])
@@ -265,32 +286,46 @@ class FreshProcessPlanner:
         env["OMP_NUM_THREADS"] = "1"
         # stderr goes to a file: warnings must never fill a pipe nobody reads.
         self._stderr = open(self.cwd / "stderr.txt", "w+")  # closed in __exit__
+        aoti = "-" if self.aoti_path is None else str(self.aoti_path)
         self._proc = subprocess.Popen(
-            [sys.executable, "-S", "-c", _CHILD, str(self.pt2_path), site],
+            [sys.executable, "-S", "-c", _CHILD, site, str(self.pt2_path), aoti],
             cwd=self.cwd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=self._stderr, text=True)
         first = self._proc.stdout.readline()
         if not first.startswith("ready"):
             raise PlannerArtifactError(
                 f"{self.pt2_path}: fresh process failed to load it: {self._child_errors()}")
-        self.project_importable = first.strip().endswith("=1")
+        self.project_importable = "project_importable=1" in first
         return self
 
-    def run(self, inputs: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
+    def submit(self, inputs: Sequence[torch.Tensor], programs: Sequence[str] = ("pt2",)) -> None:
         assert self._proc is not None, "use FreshProcessPlanner as a context manager"
+        unknown = [p for p in programs if p not in PROGRAMS]
+        if unknown or not programs:
+            raise ValueError(f"programs must be a non-empty subset of {PROGRAMS}, got {programs}")
+        if "aoti" in programs and self.aoti_path is None:
+            raise ValueError("no AOTI package was given to this FreshProcessPlanner")
         self._n += 1
         src, dst = self.cwd / f"in{self._n}.pt", self.cwd / f"out{self._n}.pt"
         torch.save(tuple(inputs), src)
-        self._proc.stdin.write(f"{src} {dst}\n")
+        self._proc.stdin.write(f"{src} {dst} {','.join(programs)}\n")
         self._proc.stdin.flush()
+        self._pending.append((self._n, src, dst))
+
+    def result(self) -> dict[str, dict[str, torch.Tensor]]:
+        assert self._proc is not None and self._pending, "nothing submitted"
+        n, src, dst = self._pending.pop(0)
         if self._proc.stdout.readline().strip() != "done":
             raise PlannerArtifactError(
-                f"{self.pt2_path}: fresh process failed on chunk {self._n}: "
-                f"{self._child_errors()}")
+                f"{self.pt2_path}: fresh process failed on chunk {n}: {self._child_errors()}")
         out = torch.load(dst)
         src.unlink()
         dst.unlink()
         return out
+
+    def run(self, inputs: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
+        self.submit(inputs, ("pt2",))
+        return self.result()["pt2"]
 
     def _child_errors(self) -> str:
         self._stderr.flush()
@@ -325,6 +360,40 @@ class ParityResult:
     project_importable_in_child: bool
     refusals: dict[str, int]  # rows of the artifact per refusal reason
 
+    @classmethod
+    def empty(cls) -> ParityResult:
+        return cls(0.0, 0.0, 0, 0, 0, False, {})
+
+    def add(self, got: Mapping[str, torch.Tensor], ref: Sequence[torch.Tensor]) -> None:
+        """Fold one batch in: the artifact's outputs `got` against the reference (q, qd, n_valid,
+        status). Rows either side refuses must be refused by both (status equal) and are not
+        compared on values; compared samples: those below n_valid."""
+        q, qd, n_valid, status = ref
+        self.n_rows += len(status)
+        self.n_refused += int((got["status"] != 0).sum())
+        for code in got["status"][got["status"] != 0].tolist():
+            for name in status_reasons(int(code)):
+                self.refusals[name] = self.refusals.get(name, 0) + 1
+        self.n_valid_mismatch += int((got["status"] != status).sum()
+                                     + (got["n_valid"] != n_valid).sum())
+        ok = (status == 0) & (got["status"] == 0)
+        mask = (torch.arange(q.shape[1])[None, :] < n_valid[:, None]) & ok[:, None]
+        if mask.any():
+            self.max_abs_q_rad = max(self.max_abs_q_rad,
+                                     float((got["q"] - q).abs()[mask].max()))
+            self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s,
+                                        float((got["qd"] - qd).abs()[mask].max()))
+
+    def merge(self, other: ParityResult) -> None:
+        self.max_abs_q_rad = max(self.max_abs_q_rad, other.max_abs_q_rad)
+        self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s, other.max_abs_qd_rad_s)
+        self.n_rows += other.n_rows
+        self.n_refused += other.n_refused
+        self.n_valid_mismatch += other.n_valid_mismatch
+        self.project_importable_in_child |= other.project_importable_in_child
+        for name, n in other.refusals.items():
+            self.refusals[name] = self.refusals.get(name, 0) + n
+
 
 def parity_fresh_process(
     pt2_path: Path,
@@ -333,31 +402,165 @@ def parity_fresh_process(
     chunk: int = 1024,
     progress: Any = None,
 ) -> ParityResult:
-    """Max |artifact - reference| over all rows, the artifact run in a fresh process.
+    """Max |artifact - reference| over all rows, the `.pt2` run in a fresh process.
 
     `reference` is the in-process module with the same signature (the unfrozen `SafePlanner`);
     rows either side refuses must be refused by both (status equal) and are not compared on
-    values. Compared samples: those below n_valid.
+    values. Compared samples: those below n_valid. The child computes a batch while this process
+    computes the reference of the same batch.
     """
-    worst_q = worst_qd = 0.0
-    refused = mismatch = rows = 0
-    reasons: dict[str, int] = {}
+    result = ParityResult.empty()
     batches = list(chunks(inputs, chunk))
     iterator = progress(batches, "parity") if progress else batches
     with FreshProcessPlanner(pt2_path) as child, torch.no_grad():
         for part in iterator:
-            got = child.run(part)
-            q, qd, n_valid, status = reference(*part)
-            rows += len(status)
-            refused += int((got["status"] != 0).sum())
-            for code in got["status"][got["status"] != 0].tolist():
-                for name in status_reasons(int(code)):
-                    reasons[name] = reasons.get(name, 0) + 1
-            mismatch += int((got["status"] != status).sum() + (got["n_valid"] != n_valid).sum())
-            ok = (status == 0) & (got["status"] == 0)
-            mask = (torch.arange(q.shape[1])[None, :] < n_valid[:, None]) & ok[:, None]
-            if mask.any():
-                worst_q = max(worst_q, float((got["q"] - q).abs()[mask].max()))
-                worst_qd = max(worst_qd, float((got["qd"] - qd).abs()[mask].max()))
-    return ParityResult(worst_q, worst_qd, rows, refused, mismatch,
-                        bool(child.project_importable), reasons)
+            child.submit(part, ("pt2",))
+            ref = reference(*part)
+            result.add(child.result()["pt2"], ref)
+        result.project_importable_in_child = bool(child.project_importable)
+    return result
+
+
+@dataclass(frozen=True)
+class ChainedBatch:
+    """`rows` (position x arm) requests of one task, planned through its subtasks in order."""
+
+    subtask_indices: tuple[int, ...]
+    contexts: np.ndarray  # (R, 6) [m], zero-padded
+    arms: np.ndarray  # (R, 2) [m]
+    starts: np.ndarray  # (R, 5) [rad] the first subtask's start
+
+
+def chained_batches(
+    subtask_indices: Sequence[int], contexts: np.ndarray, arms: np.ndarray, rest: np.ndarray,
+    chunk: int = 256,
+) -> list[ChainedBatch]:
+    """The (position, arm) pairs of one task as `chained_requests` orders them, cut in chunks."""
+    n_arm = len(arms)
+    ctx_all = np.repeat(np.asarray(contexts, float), n_arm, 0)
+    arm_all = np.tile(np.asarray(arms, float), (len(contexts), 1))
+    q_all = np.tile(np.asarray(rest, float), (len(contexts), 1))
+    return [ChainedBatch(tuple(int(s) for s in subtask_indices), ctx_all[a:a + chunk],
+                         arm_all[a:a + chunk], q_all[a:a + chunk])
+            for a in range(0, len(ctx_all), chunk)]
+
+
+@dataclass
+class ChainedParity:
+    """Parity over chained requests: `artifact` (the program checked on every request) and,
+    when the AOTI package is the one checked on all, `pt2` on the sampled batches."""
+
+    artifact: str
+    result: ParityResult
+    pt2: ParityResult | None
+    seconds: float
+
+
+def chained_parity(
+    safe: nn.Module,
+    batches: Sequence[ChainedBatch],
+    pt2_path: Path,
+    aoti_path: Path | None = None,
+    jobs: int = 1,
+    pt2_sample_every: int = 1,
+    progress: Any = None,
+) -> ChainedParity:
+    """The frozen artifact against the in-process `safe` planner on chained requests, in fresh
+    processes that cannot import this project.
+
+    Every batch is planned subtask by subtask as the controller chains them: each subtask starts
+    where the unguarded planner's previous plan ends (`chained_requests`), and the reference
+    (`safe` on those requests) is computed once, in this process, while a child computes the
+    artifact's answer to the same requests. With `aoti_path` the compiled AOTInductor package
+    (the controller's program) answers every request and the `.pt2` program every
+    `pt2_sample_every`-th batch as well; without, the `.pt2` answers every request. `jobs`
+    threads each own a child (the eager reference spends its time in torch kernels, which drop
+    the GIL).
+    """
+    import queue
+    import threading
+    import time
+
+    started = time.perf_counter()
+    programs_all = ("aoti",) if aoti_path is not None else ("pt2",)
+    todo: queue.Queue[tuple[int, ChainedBatch]] = queue.Queue()
+    for k, batch in enumerate(batches):
+        todo.put((k, batch))
+    done: queue.Queue[Any] = queue.Queue()
+    planner = safe.planner
+
+    def worker() -> None:
+        main, sampled = ParityResult.empty(), ParityResult.empty()
+        try:
+            with FreshProcessPlanner(pt2_path, aoti_path=aoti_path) as child, torch.no_grad():
+                main.project_importable_in_child = sampled.project_importable_in_child = bool(
+                    child.project_importable)
+                while True:
+                    try:
+                        k, batch = todo.get_nowait()
+                    except queue.Empty:
+                        break
+                    programs = programs_all
+                    if aoti_path is not None and k % pt2_sample_every == 0:
+                        programs = ("aoti", "pt2")
+                    _chained_batch(planner, safe, batch, child, programs, main, sampled)
+                    done.put(1)
+            done.put((main, sampled))
+        except BaseException as exc:  # reported by the caller
+            done.put(exc)
+
+    threads = [threading.Thread(target=worker, daemon=True) for _ in range(max(1, jobs))]
+    for t in threads:
+        t.start()
+    ticks = (done.get() for _ in range(len(batches) + len(threads)))
+    finals: list[Any] = []
+    iterator = progress(ticks, "parity", len(batches) + len(threads)) if progress else ticks
+    for item in iterator:
+        if isinstance(item, BaseException):
+            for t in threads:
+                t.join()
+            raise item
+        if item != 1:
+            finals.append(item)
+    for t in threads:
+        t.join()
+    result, pt2 = ParityResult.empty(), ParityResult.empty()
+    for main, sampled in finals:
+        result.merge(main)
+        pt2.merge(sampled)
+    if aoti_path is None:
+        return ChainedParity(Path(pt2_path).name, result, None, time.perf_counter() - started)
+    return ChainedParity(Path(aoti_path).name, result, pt2, time.perf_counter() - started)
+
+
+def _chained_batch(
+    planner: nn.Module, safe: nn.Module, batch: ChainedBatch, child: FreshProcessPlanner,
+    programs: Sequence[str], main: ParityResult, sampled: ParityResult,
+) -> None:
+    """One batch through its task's subtasks: reference, chaining and the child's answers."""
+    ctx = torch.as_tensor(batch.contexts)
+    arm = torch.as_tensor(batch.arms)
+    q0 = torch.as_tensor(batch.starts)
+    rows = torch.arange(len(ctx))
+    in_flight: list[tuple[torch.Tensor, ...]] = []
+    for s in batch.subtask_indices:
+        index = torch.full((len(ctx),), int(s), dtype=torch.int64)
+        request = (index, ctx, arm, q0)
+        child.submit(request, programs)
+        ref = safe(*request)
+        in_flight.append(ref)
+        # The next start: where the unguarded planner's plan ends (as `chained_requests`); rows
+        # the envelope passes have it in the reference already, the others are planned again.
+        q, n_valid, status = ref[0], ref[2], ref[3]
+        nxt = q[rows, (n_valid - 1).clamp(min=0)].clone()
+        refused = status != 0
+        if refused.any():
+            sel = torch.nonzero(refused).flatten()
+            q_raw, _, n_raw = planner(*(t[sel] for t in request))
+            nxt[sel] = q_raw[torch.arange(len(sel)), n_raw - 1]
+        q0 = nxt
+    for ref in in_flight:
+        got = child.result()
+        main.add(got[programs[0]], ref)
+        if "pt2" in got and programs[0] != "pt2":
+            sampled.add(got["pt2"], ref)

@@ -23,7 +23,10 @@ class ExportParams(Section):
     compile_threads: int = Field(default=1, ge=1, le=8)
     # Parity against the in-process planner (fresh process, another directory).
     parity_tolerance_rad: float = Field(default=1e-6, gt=0.0, le=1e-3)
-    parity_chunk: int = Field(default=128, ge=1, le=65536)
+    parity_chunk: int = Field(default=128, ge=1, le=65536)  # requests per reference call
+    parity_jobs: int = Field(default=2, ge=1, le=64)  # threads, each with its own fresh child
+    # With the AOTI package checked on every request, the .pt2 also on every n-th batch.
+    parity_pt2_every: int = Field(default=8, ge=1, le=100000)
     # Rerun: sample positions per task drawn beside the pipeline's trajectories.
     rerun_positions_per_task: int = Field(default=2, ge=0, le=20)
 

@@ -235,36 +235,44 @@ def main(argv: list[str] | None = None) -> int:
     frozen = artifact.load_planner(out_dir)  # the checked loader, as a controller would
     log.info("artifact written and verified: %s", ", ".join(manifest["files"]))
 
-    # Parity: every evaluation position x GCA subject, chained like `evaluate`, in a fresh
-    # process that can import torch but not this project.
+    # Parity: every evaluation position x GCA subject, chained like `evaluate`, in fresh
+    # processes that can import torch but not this project: the AOTI package (the controller's
+    # compiled program) on every request, the .pt2 on every parity_pt2_every-th batch too (on
+    # every request when there is no AOTI package); the reference computed once, here.
     t3 = time.perf_counter()
-    parts = []
+    batches = []
     for task_id, task in TASKS.items():
         ids = [s.id for s in task.subtasks if s.id in subtasks]
         ctx = task_contexts(inputs["eval_positions"], task_id)
         if not ids or len(ctx) == 0:
             continue
-        parts.append(
-            freeze.chained_requests(
-                planner,
-                [subtasks.index(s) for s in ids],
-                ctx,
-                gca_arms,
-                rest_postures(rest_q, gca_arms),
-            )
+        batches += freeze.chained_batches(
+            [subtasks.index(s) for s in ids], ctx, gca_arms, rest_postures(rest_q, gca_arms),
+            ep.parity_chunk,
         )
-    requests = tuple(torch.cat([p[k] for p in parts]) for k in range(4))
-    parity = freeze.parity_fresh_process(
-        out_dir / artifact.PT2_FILE, safe, requests, ep.parity_chunk, progress=_chunk_progress
+    checked = freeze.chained_parity(
+        safe, batches, out_dir / artifact.PT2_FILE,
+        out_dir / artifact.AOTI_FILE if ep.aoti else None,
+        jobs=ep.parity_jobs, pt2_sample_every=ep.parity_pt2_every, progress=_ticks_progress,
     )
+    parity = checked.result
     timing["parity_s"] = time.perf_counter() - t3
     log.info(
-        "parity on %d requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, %d refused",
+        "parity of %s on %d requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, %d refused",
+        checked.artifact,
         parity.n_rows,
         parity.max_abs_q_rad,
         parity.max_abs_qd_rad_s,
         parity.n_refused,
     )
+    if checked.pt2 is not None:
+        log.info(
+            "parity of %s on %d of them: max |dq| %.3g rad, max |dqd| %.3g rad/s",
+            artifact.PT2_FILE,
+            checked.pt2.n_rows,
+            checked.pt2.max_abs_q_rad,
+            checked.pt2.max_abs_qd_rad_s,
+        )
     if parity.n_refused:
         log.warning(
             "%d of %d evaluation x GCA requests are refused by the envelope: %s",
@@ -285,10 +293,21 @@ def main(argv: list[str] | None = None) -> int:
             "refusals": parity.refusals,
             "n_status_mismatch": parity.n_valid_mismatch,
             "project_importable_in_child": parity.project_importable_in_child,
+            "artifact": checked.artifact,
+            "pt2_sample": None if checked.pt2 is None else {
+                "every_nth_batch": ep.parity_pt2_every,
+                "n_requests": checked.pt2.n_rows,
+                "max_abs_q_rad": checked.pt2.max_abs_q_rad,
+                "max_abs_qd_rad_s": checked.pt2.max_abs_qd_rad_s,
+                "n_status_mismatch": checked.pt2.n_valid_mismatch,
+            },
             "passed": bool(
-                parity.max_abs_q_rad <= ep.parity_tolerance_rad
-                and parity.n_valid_mismatch == 0
-                and not parity.project_importable_in_child
+                all(
+                    r.max_abs_q_rad <= ep.parity_tolerance_rad
+                    and r.n_valid_mismatch == 0
+                    and not r.project_importable_in_child
+                    for r in (parity, checked.pt2) if r is not None
+                )
             ),
         },
         "files": manifest["files"],
@@ -307,18 +326,23 @@ def main(argv: list[str] | None = None) -> int:
     reports.mkdir(exist_ok=True)
     (reports / f"{STAGE}.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
     if not report["parity"]["passed"]:
+        worst = [(checked.artifact, parity)]
+        if checked.pt2 is not None:
+            worst.append((artifact.PT2_FILE, checked.pt2))
         raise ExportParityError(
-            f"data/planner/{artifact.PT2_FILE}: parity failed: max |dq| "
-            f"{parity.max_abs_q_rad:.3g} rad (tolerance {ep.parity_tolerance_rad}), "
-            f"{parity.n_valid_mismatch} status/n_valid mismatches, project importable in the "
-            f"child: {parity.project_importable_in_child}"
+            "; ".join(
+                f"data/planner/{name}: parity failed: max |dq| {r.max_abs_q_rad:.3g} rad "
+                f"(tolerance {ep.parity_tolerance_rad}), {r.n_valid_mismatch} status/n_valid "
+                f"mismatches, project importable in the child: {r.project_importable_in_child}"
+                for name, r in worst
+            )
         )
     log.info("export done in %.1f s", timing["total_s"])
     return 0
 
 
-def _chunk_progress(items, desc):
-    return progress(items, desc=f"{STAGE} {desc}", total=len(items))
+def _ticks_progress(items, desc, total):
+    return progress(items, desc=f"{STAGE} {desc}", total=total)
 
 
 def build_manifest(
