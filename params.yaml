@@ -274,6 +274,7 @@ export:                      # frozen planner data/planner/ (pipeline/export)
 compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)
   backend: local             # local: joblib processes, each stage's n_jobs | dask: a dask.distributed cluster
   scheduler_address: null    # dask: tcp://host:8786 of a running scheduler; null: a LocalCluster here
+  connect_timeout_s: 20.0    # dask: give up connecting to scheduler_address after this
   n_workers: 2               # LocalCluster: worker processes (bound to 127.0.0.1)
   threads_per_worker: 1
   dashboard: false           # LocalCluster: serve its dashboard on 127.0.0.1 (a free port)

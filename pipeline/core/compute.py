@@ -74,7 +74,7 @@ def _dask_client(compute: ComputeParams, stack: ExitStack):  # -> distributed.Cl
         raise ComputeBackendError(f"compute.backend: dask needs `distributed`: {exc}") from None
     if compute.scheduler_address is not None:
         try:
-            client = stack.enter_context(Client(compute.scheduler_address, timeout="20s"))
+            client = stack.enter_context(Client(compute.scheduler_address, timeout=f"{compute.connect_timeout_s}s"))
         except (OSError, TimeoutError) as exc:
             raise ComputeBackendError(
                 f"compute.scheduler_address {compute.scheduler_address}: cannot connect: {exc}"
@@ -87,6 +87,8 @@ def _dask_client(compute: ComputeParams, stack: ExitStack):  # -> distributed.Cl
             processes=True,
             host=LOOPBACK,
             dashboard_address=f"{LOOPBACK}:0" if compute.dashboard else None,
+            # The scheduler's HTTP endpoints (health, metrics) also on loopback, a free port.
+            scheduler_kwargs={"dashboard_address": f"{LOOPBACK}:0"},
             silence_logs=logging.WARNING,
         )
     )

@@ -89,6 +89,7 @@ class ComputeParams(Section):
 
     backend: Literal["local", "dask"] = "local"
     scheduler_address: str | None = None
+    connect_timeout_s: float = Field(default=20.0, gt=0.0, le=600.0)  # to scheduler_address
     n_workers: int = Field(default=2, ge=1, le=256)  # LocalCluster only
     threads_per_worker: int = Field(default=1, ge=1, le=64)  # LocalCluster only
     dashboard: bool = False  # LocalCluster only: its dashboard on 127.0.0.1 (a free port)
