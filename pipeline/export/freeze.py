@@ -487,7 +487,6 @@ def chained_parity(
     for k, batch in enumerate(batches):
         todo.put((k, batch))
     done: queue.Queue[Any] = queue.Queue()
-    planner = safe.planner
 
     def worker() -> None:
         main, sampled = ParityResult.empty(), ParityResult.empty()
@@ -503,7 +502,7 @@ def chained_parity(
                     programs = programs_all
                     if aoti_path is not None and k % pt2_sample_every == 0:
                         programs = ("aoti", "pt2")
-                    _chained_batch(planner, safe, batch, child, programs, main, sampled)
+                    _chained_batch(safe, batch, child, programs, main, sampled)
                     done.put(1)
             done.put((main, sampled))
         except BaseException as exc:  # reported by the caller
@@ -533,24 +532,23 @@ def chained_parity(
     return ChainedParity(Path(aoti_path).name, result, pt2, time.perf_counter() - started)
 
 
-def _chained_batch(
-    planner: nn.Module, safe: nn.Module, batch: ChainedBatch, child: FreshProcessPlanner,
-    programs: Sequence[str], main: ParityResult, sampled: ParityResult,
-) -> None:
-    """One batch through its task's subtasks: reference, chaining and the child's answers."""
+def chained_reference(
+    safe: nn.Module, batch: ChainedBatch
+) -> Iterator[tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]]:
+    """``(request, reference)`` of each subtask of `batch`, in order: the requests
+    `chained_requests` builds (each subtask starts where the unguarded planner's previous plan
+    ends) and `safe`'s answer to them (q, qd, n_valid, status), computed once for both."""
+    planner = safe.planner
     ctx = torch.as_tensor(batch.contexts)
     arm = torch.as_tensor(batch.arms)
     q0 = torch.as_tensor(batch.starts)
     rows = torch.arange(len(ctx))
-    in_flight: list[tuple[torch.Tensor, ...]] = []
     for s in batch.subtask_indices:
         index = torch.full((len(ctx),), int(s), dtype=torch.int64)
         request = (index, ctx, arm, q0)
-        child.submit(request, programs)
         ref = safe(*request)
-        in_flight.append(ref)
-        # The next start: where the unguarded planner's plan ends (as `chained_requests`); rows
-        # the envelope passes have it in the reference already, the others are planned again.
+        # Rows the envelope passes carry the planner's plan in the reference (the guard only
+        # masks refused rows); the refused ones are planned again, unguarded, for their end.
         q, n_valid, status = ref[0], ref[2], ref[3]
         nxt = q[rows, (n_valid - 1).clamp(min=0)].clone()
         refused = status != 0
@@ -558,7 +556,20 @@ def _chained_batch(
             sel = torch.nonzero(refused).flatten()
             q_raw, _, n_raw = planner(*(t[sel] for t in request))
             nxt[sel] = q_raw[torch.arange(len(sel)), n_raw - 1]
+        yield request, ref
         q0 = nxt
+
+
+def _chained_batch(
+    safe: nn.Module, batch: ChainedBatch, child: FreshProcessPlanner,
+    programs: Sequence[str], main: ParityResult, sampled: ParityResult,
+) -> None:
+    """One batch through its task's subtasks: each request goes to the child as soon as it is
+    known, so the child answers while this thread computes the next reference."""
+    in_flight = []
+    for request, ref in chained_reference(safe, batch):
+        child.submit(request, programs)
+        in_flight.append(ref)
     for ref in in_flight:
         got = child.result()
         main.add(got[programs[0]], ref)
