@@ -74,7 +74,8 @@ def _dask_client(compute: ComputeParams, stack: ExitStack):  # -> distributed.Cl
         raise ComputeBackendError(f"compute.backend: dask needs `distributed`: {exc}") from None
     if compute.scheduler_address is not None:
         try:
-            client = stack.enter_context(Client(compute.scheduler_address, timeout=f"{compute.connect_timeout_s}s"))
+            client = stack.enter_context(
+                Client(compute.scheduler_address, timeout=f"{compute.connect_timeout_s}s"))
         except (OSError, TimeoutError) as exc:
             raise ComputeBackendError(
                 f"compute.scheduler_address {compute.scheduler_address}: cannot connect: {exc}"

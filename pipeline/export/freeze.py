@@ -241,7 +241,10 @@ aoti = torch._inductor.aoti_load_package(sys.argv[3]) if sys.argv[3] != "-" else
 print("ready project_importable=%d aoti=%d" % (project, aoti is not None), flush=True)
 
 def run_aoti(inputs):
-    rows = [aoti(*(t[i:i + 1] for t in inputs)) for i in range(inputs[0].shape[0])]
+    # Copied at once: the package reuses the storage of its small outputs (n_valid, status)
+    # from one call to the next.
+    rows = [tuple(o.clone() for o in aoti(*(t[i:i + 1] for t in inputs)))
+            for i in range(inputs[0].shape[0])]
     return tuple(torch.cat([r[k] for r in rows]) for k in range(4))
 
 for line in sys.stdin:

@@ -37,12 +37,14 @@ def safe() -> envelope.SafePlanner:
 
 
 def _batches(chunk: int) -> tuple[list[freeze.ChainedBatch], int]:
-    """Every task: its subtasks' training contexts x ARMS, chained from REST."""
+    """Every task: its subtasks' training contexts x ARMS, chained from REST; every third
+    position moved out of the workspace, so refused and accepted rows share each batch."""
     batches, n_rows = [], 0
     ctxs = training_contexts()
     for task in TASKS.values():
         ids = [SUBTASK_IDS.index(s.id) for s in task.subtasks]
         ctx = np.pad(ctxs[ids[0]][:7], ((0, 0), (0, 6 - ctxs[ids[0]].shape[1])))
+        ctx[::3, 0] += 0.5
         batches += freeze.chained_batches(ids, ctx, ARMS, np.tile(REST, (len(ARMS), 1)), chunk)
         n_rows += len(ctx) * len(ARMS) * len(ids)
     return batches, n_rows
@@ -79,6 +81,9 @@ def test_aoti_on_every_request_pt2_on_a_sample(artifact_dir: Path, safe) -> None
     assert checked.artifact == artifact.AOTI_FILE and pt2 is not None
     assert r.n_rows == n_rows
     assert 0 < pt2.n_rows < n_rows
+    # The refused rows are the moved positions' (every arm, every subtask), in the compiled
+    # package as in the reference: a status read from a buffer the next call reused would not be.
+    assert r.refusals == {"object_outside_workspace": r.n_refused} and r.n_refused >= n_rows // 4
     for res in (r, pt2):
         assert res.n_valid_mismatch == 0
         assert res.max_abs_q_rad <= 1e-6 and res.max_abs_qd_rad_s <= 1e-6
