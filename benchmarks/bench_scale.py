@@ -165,7 +165,11 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
         table[stage] = entry
     ran = sorted({(r["factor"], r["stage"]) for r in rows})
+    wanted = {(k, st) for k in factors() for st in STAGES}
+    missing = sorted(wanted - set(ran))
     return {
+        "complete": not missing,
+        "not_run": [f"{k}x {st}" for k, st in missing],
         "sizes": {f"{k}x": {"trials": BASE_TRIALS * k, "subjects": s, "repetitions": n}
                   for k, (s, n) in SIZES.items()},
         "targets": {"time": f"<= {TIME_SLACK} x k x the 1x time",
@@ -235,7 +239,14 @@ def run() -> dict[str, Any]:
     return summary
 
 
-if __name__ == "__main__":  # summarise what `reports/scale_runs.jsonl` holds, without running
+if __name__ == "__main__":
+    # ``python -m benchmarks.bench_scale``: summarise what `reports/scale_runs.jsonl` holds (a run
+    # stopped part-way included) into ``reports/bench.json: scale`` and the plot, running nothing.
     result = summarise(load_runs())
     plot(result)
+    result["plot"] = str(PLOT.relative_to(ROOT))
+    bench = ROOT / "reports" / "bench.json"
+    merged = json.loads(bench.read_text()) if bench.exists() else {}
+    merged["scale"] = result
+    bench.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
     print(json.dumps(result, indent=2))
