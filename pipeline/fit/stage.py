@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,12 +118,19 @@ def _cut(t: np.ndarray, q: np.ndarray, t0: float, t1: float, p: FitParams) -> dm
     return dmp.prepare_demo(tt, qq, p.smooth_window_s, p.polyorder)
 
 
-def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[str, Any]]:
-    """Worker, pass 1: read one trial, cut its subtasks, smooth them, and return per
-    demonstration only its summary (critical points, q0, g, range, tau), not its samples."""
+DEMO_FIELDS = ("s", "q", "qs", "dq", "ddq")
+
+
+def prepare_trial(
+    path: Path, spans: pd.DataFrame, p: FitParams, spill_dir: Path
+) -> list[dict[str, Any]]:
+    """Worker, pass 1: read one trial, cut its subtasks, smooth them; return per demonstration
+    only its summary (critical points, q0, g, range, tau) and leave its samples in
+    ``spill_dir/<trial>.npz`` for pass 2 (so nothing dataset-sized travels or stays in memory)."""
     t, q, gap = _read_trial(path)
     crit = p.critical_settings()
-    out = []
+    out, arrays = [], {}
+    spill = spill_dir / f"{path.stem}.npz"
     for r in spans.itertuples():
         if gap[(t >= r.t_start) & (t <= r.t_end)].any():
             # Interpolated across a dropout: not a demonstration to learn from.
@@ -130,6 +138,9 @@ def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[st
             continue
         demo = _cut(t, q, r.t_start, r.t_end, p)
         q0, g, ranges, tau = dmp.demo_summary(demo)
+        key = f"d{len(arrays) // len(DEMO_FIELDS)}"
+        for field in DEMO_FIELDS:
+            arrays[f"{key}.{field}"] = getattr(demo, field)
         out.append(
             {
                 "trial_id": r.trial_id,
@@ -141,9 +152,19 @@ def prepare_trial(path: Path, spans: pd.DataFrame, p: FitParams) -> list[dict[st
                 "g": g,
                 "range": ranges,
                 "tau": tau,
+                "spill": (str(spill), key),
             }
         )
+    if arrays:
+        np.savez(spill, **arrays)
     return out
+
+
+def _spilled_demo(it: dict[str, Any]) -> dmp.Demo:
+    """The demonstration `prepare_trial` left on disk for item `it` (the same arrays)."""
+    path, key = it["spill"]
+    with np.load(path) as z:
+        return dmp.Demo(*(z[f"{key}.{f}"] for f in DEMO_FIELDS), tau=float(it["tau"]))
 
 
 Variant = tuple[int, str]  # (kernel count, allocation)
@@ -180,13 +201,12 @@ class SubtaskResult:
 
 def fit_subtask_streamed(
     items: list[dict[str, Any]],
-    paths: dict[str, Path],
     models: dict[Variant, dmp.SubtaskModel],
     main: Variant,
     sweep: list[Variant],
     p: FitParams,
 ) -> SubtaskResult:
-    """Worker, pass 2: every demonstration of one subtask read again from its trial table, one
+    """Worker, pass 2: every demonstration of one subtask loaded from where pass 1 left it, one
     at a time, fitted with the main model and reconstructed with each sweep variant's.
 
     Memory holds one demonstration and the rollout maps of this subtask's variants, whatever
@@ -196,8 +216,7 @@ def fit_subtask_streamed(
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("weights", "scale", "rmse", "residual")}
     swept: dict[Variant, list[np.ndarray]] = {v: [] for v in sweep}
     for it in items:
-        t, q, _ = _read_trial(paths[it["trial_id"]])
-        demo = _cut(t, q, it["t_start"], it["t_end"], p)
+        demo = _spilled_demo(it)
         for v in dict.fromkeys([main, *sweep]):
             weights, scale, rmse, residual = dmp.fit_demo(demo, models[v], maps[v])
             if v == main:
@@ -378,10 +397,19 @@ def main(argv: list[str] | None = None) -> int:
     groups = dict(tuple(spans.groupby("trial_id")))
     main_variant: Variant = (p.n_kernels, p.allocation)
     sweep_variants: list[Variant] = [(n, a) for n in p.sweep_kernels for a in ALLOCATIONS]
-    with parallel_backend(params.compute, p.n_jobs) as engine:
+    # Pass 1 leaves each trial's smoothed demonstrations beside the outputs (the workers of a
+    # cluster see the same folder), pass 2 reads them back one at a time; removed at the end.
+    spill_root = worker_path(paths["fit"]).parent
+    spill_root.mkdir(parents=True, exist_ok=True)
+    with parallel_backend(params.compute, p.n_jobs) as engine, tempfile.TemporaryDirectory(
+        prefix=".fit-demos-", dir=spill_root
+    ) as spill:
         log.info("per-trial work on %s", engine)
         # Pass 1, over trials: each demonstration's summary (critical points, q0, g, range, tau).
-        jobs = (delayed(prepare_trial)(trial_paths[tid], groups[tid], p) for tid in trials)
+        jobs = (
+            delayed(prepare_trial)(trial_paths[tid], groups[tid], p, Path(spill))
+            for tid in trials
+        )
         prepared = [
             it
             for res in progress(
@@ -403,12 +431,10 @@ def main(argv: list[str] | None = None) -> int:
         subtasks = [s for s in SUBTASK_IDS if s in by_sub]
         variants = list(dict.fromkeys([main_variant, *sweep_variants]))
         models = {s: subtask_models(by_sub[s], p, variants) for s in subtasks}
-        # Pass 2, over subtasks: every demonstration fitted, one at a time, read again.
+        # Pass 2, over subtasks: every demonstration fitted, one at a time.
         log.info("fit + kernel-count sweep %s x %s", p.sweep_kernels, ALLOCATIONS)
         jobs = (
-            delayed(fit_subtask_streamed)(
-                by_sub[s], trial_paths, models[s], main_variant, sweep_variants, p
-            )
+            delayed(fit_subtask_streamed)(by_sub[s], models[s], main_variant, sweep_variants, p)
             for s in subtasks
         )
         results = dict(
