@@ -12,7 +12,8 @@ time at k x <= 1.2 * k * time at 1x (linear or better) and peak memory at k x <=
 (streamed, not held whole). The 1x size runs first and again last, so the drift of a shared
 machine shows as the spread of the two; the baseline is their mean.
 
-Sizes are chosen with ``EXO_LBD_SCALE_FACTORS`` (default ``1,4,16``). Every finished stage is
+Sizes are chosen with ``EXO_LBD_SCALE_FACTORS`` (default ``1,4,16``); ``EXO_LBD_SCALE_APPEND=1``
+keeps the rows of an earlier run (each row has its date and load). Every finished stage is
 appended to ``reports/scale_runs.jsonl`` at once, so a run stopped part-way keeps what ran;
 `run` reports exactly the (size, stage) pairs that finished, and the targets of those only.
 The plot goes to ``docs/scale.png``.
@@ -225,11 +226,12 @@ def load_runs(path: Path = RUNS) -> list[dict[str, Any]]:
 
 def run() -> dict[str, Any]:
     wanted = factors()
-    RUNS.unlink(missing_ok=True)
+    if os.environ.get("EXO_LBD_SCALE_APPEND") != "1":  # 1: add to the rows of an earlier run
+        RUNS.unlink(missing_ok=True)
     with tempfile.TemporaryDirectory(prefix="exo-lbd-scale-") as tmp:
         snapshot(Path(tmp))
         order = [(k, f"{k}x") for k in wanted]
-        if 1 in wanted and len(wanted) > 1:
+        if 1 in wanted and len(wanted) > 1 and os.environ.get("EXO_LBD_SCALE_APPEND") != "1":
             order.append((1, "1x-again"))  # the drift of a shared machine
         for k, label in order:
             run_size(k, label, Path(tmp))
