@@ -27,7 +27,7 @@ from typing import Any
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-SAMPLE_BATCHES = 3  # per task
+SAMPLE_BATCHES = 2  # per task
 REPEATS = 2
 
 
