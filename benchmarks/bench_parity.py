@@ -77,7 +77,7 @@ def _envelope(manifest: dict[str, Any]):
     return Envelope(**fields)
 
 
-def _old(s: dict[str, Any]) -> tuple[float, int]:
+def _old(s: dict[str, Any]) -> tuple[float, Any]:
     freeze = s["freeze"]
     start = time.perf_counter()
     parts = []
@@ -87,32 +87,39 @@ def _old(s: dict[str, Any]) -> tuple[float, int]:
                                                  chunk=len(b.contexts)))
     requests = tuple(torch.cat([p[k] for p in parts]) for k in range(4))
     result = freeze.parity_fresh_process(s["pt2"], s["safe"], requests, s["export"].parity_chunk)
-    return time.perf_counter() - start, result.n_rows
+    return time.perf_counter() - start, result
 
 
-def _new(s: dict[str, Any]) -> tuple[float, int]:
+def _new(s: dict[str, Any]) -> tuple[float, Any]:
     freeze = s["freeze"]
     batches = [b for _, bs in s["plan"] for b in bs]
     start = time.perf_counter()
     checked = freeze.chained_parity(s["safe"], batches, s["pt2"], s["aoti"],
                                     jobs=s["export"].parity_jobs,
                                     pt2_sample_every=s["export"].parity_pt2_every)
-    return time.perf_counter() - start, checked.result.n_rows
+    return time.perf_counter() - start, checked.result
 
 
 def run() -> dict[str, Any]:
     torch.set_num_threads(1)
     s = _setup()
     per_k: dict[str, list[float]] = {"old": [], "new": []}
-    rows = {}
+    results: dict[str, Any] = {}
     for _ in range(REPEATS):
         for name, fn in (("old", _old), ("new", _new)):
-            seconds, n = fn(s)
-            rows[name] = n
-            per_k[name].append(1000 * seconds / n)
+            seconds, res = fn(s)
+            results[name] = res
+            per_k[name].append(1000 * seconds / res.n_rows)
     med = {k: statistics.median(v) for k, v in per_k.items()}
+    new = results["new"]
     return {
-        "requests_sampled": rows["new"],
+        "requests_sampled": new.n_rows,
+        "new_max_abs_q_rad": new.max_abs_q_rad,
+        "new_n_status_mismatch": new.n_valid_mismatch,
+        "new_n_refused": new.n_refused,
+        "old_n_refused": results["old"].n_refused,
+        "both_passed": bool(all(r.n_valid_mismatch == 0 and r.max_abs_q_rad <= 1e-6
+                                for r in results.values())),
         "requests_in_stage": s["n_total"],
         "old_s_per_1000_requests": [round(v, 2) for v in per_k["old"]],
         "new_s_per_1000_requests": [round(v, 2) for v in per_k["new"]],
