@@ -52,6 +52,8 @@ sim:                         # simulated volunteer + rig (pipeline/simulate)
     swivel_sd_deg: 1.5
     swivel_grid: 721
     limit_margin_deg: 5.0
+    orientation_tolerance_deg: 5.0       # hand axis of eqs 29-30 this close to +y where the ranges allow
+    orientation_limit_margin_deg: 1.0    # ... using the ranges up to this from their ends
     still_s: 1.2
     grasp_pause_s: 0.35
     release_pause_s: 0.30
@@ -143,10 +145,12 @@ ingest:                      # bags + MCAP in, clean trials out (pipeline/ingest
     string: [std_msgs/msg/String, std_msgs/String]
     pose: [geometry_msgs/msg/PoseStamped, geometry_msgs/PoseStamped]
     imu: [sensor_msgs/msg/Imu, sensor_msgs/Imu]
-  manifest:
+  manifest:                  # checked before any work (docs/recordings.md)
     file: trials.csv
     columns: [trial_id, subject_id, upper_arm_m, forearm_m, task, position_index, repetition,
               nesm_path, imu_path]
+    upper_arm_range_m: [0.15, 0.60]   # a human arm; outside: a typo or a unit slip
+    forearm_range_m: [0.15, 0.60]
   tracker_to_base:           # p_base = R(rpy) p_tracker + t; the rig's calibration
     translation_m: [0.85, -0.60, -1.05]
     rpy_deg: [90.0, 0.0, 180.0]
@@ -168,6 +172,18 @@ ingest:                      # bags + MCAP in, clean trials out (pipeline/ingest
     max_local_lag_s: 0.02
     min_correlation: 0.6
   verify_samples: 3          # bulk decoders checked against the libraries' on this many msgs
+  plausibility:              # finite but impossible samples quarantine a trial (ingest/plausibility.py)
+    joint_margin_deg: 5.0    # encoder angles beyond limits.mechanical_deg by more than this
+    max_joint_speed_deg_s: 600.0   # |velocity| and |dq/dt| above this are not arm motion
+    step_tolerance_deg: 0.5  # |dq - trapezoid(velocity) dt| per sample step (clean: < 0.2)
+    velocity_tolerance_deg_s: 60.0 # |v - central difference of q| (clean: < 20)
+    consistency_max_dt_s: 0.05     # longer steps (gaps) are checked by the jump rule only
+    imu_gyro_range_deg_s: 2000.0   # Xsens MTw Awinda full range (User Manual MW0502P)
+    imu_accel_range_m_s2: 160.0    # Xsens MTw Awinda full range, 16 g
+    quaternion_norm_tolerance: 1.0e-3
+    max_object_speed_m_s: 5.0      # tracked objects are carried by the hand
+    max_reorder_s: 0.02      # stamps may arrive out of order by this much (transport)
+    max_latency_jitter_s: 0.5      # log time - stamp this far from its median: corrupt stamp
 segment:                     # subtask segmentation (pipeline/segment)
   speed_joints: [sAA, sFE, sIE, eFE]   # joint-space speed from the NESM encoders (wPS is IMU-derived)
   smooth_window_s: 0.25      # Savitzky-Golay window of the speed [s]
@@ -233,6 +249,22 @@ planner:                     # the runtime planner (pipeline/planner), used by t
     respect_limits: true     # output correction keeps goals inside limits.mechanical_deg
   rest_posture_deg: null     # rest joints sAA..wPS [deg]; null = median demonstrated start
 
+executability:               # executable on the NESM (pipeline/planner/executability.py)
+  end_speed_rad_s: 0.01      # ends at rest: every joint slower than this at the last sample
+  start_tolerance_rad: 1.0e-6  # first sample = the current joints
+  limit_tolerance: 1.0e-9    # rounding slack on range, velocity and torque checks
+  sea_peak_nm: [60.0, 60.0, 30.0, 30.0]   # sAA, sFE, sIE, eFE peak torques (paper 2.1.1)
+  wps_peak_nm: null          # wrist module: not in the paper (unbounded)
+  body_mass_kg: 75.0         # de Leva (1996) segment masses scale with it (assumption)
+  exo:                       # exoskeleton links sAA..wPS: ASSUMED placeholders, not NESM data
+    mass_kg: [1.5, 1.0, 1.2, 0.4, 0.6]
+    com_offset_m: [[0.0, -0.12, 0.0], [0.0, -0.08, 0.0], [0.0, -0.06, 0.0], [0.0, 0.0, 0.0],
+                   [0.0, 0.0, 0.02]]
+    com_fraction: [0.0, 0.15, 0.75, 0.5, 0.3]
+    inertia_diag_kg_m2: [[4.0e-3, 2.0e-3, 4.0e-3], [3.0e-3, 3.0e-3, 2.0e-3],
+                         [8.0e-3, 8.0e-3, 2.0e-3], [3.0e-3, 3.0e-3, 5.0e-4],
+                         [1.0e-3, 1.0e-3, 1.0e-3]]
+
 evaluate:                    # CA + GCA-sim, baselines, indices (paper 2.4, 2.6.2)
   ca_subject:                # CA subject (paper 2.6.2.1: 30 cm / 30 cm)
     upper_arm_m: 0.30
@@ -243,7 +275,12 @@ evaluate:                    # CA + GCA-sim, baselines, indices (paper 2.4, 2.6.
   ik_gain_orientation: 20.0  # K of eq. 26, palm rows [1/s]
   ik_max_condition: 1.0e+6   # cond(J_A) above this = singular (reported)
   swivel_deg: 30.0           # gamma fixed a priori (2.4.1); 0 elbow down, > 0 lateral
-  pour_pronation_deg: 43.0   # baselines' 2-2 palm target: pronation from palm-left
+  pour_pronation_deg: 43.0   # nominal 2-2 palm target (IK baselines): pronation from palm-left
+  mouth_palm: null           # 1-2 palm target for every planner; null = the demonstrated one
+  glass_height_m: 0.12       # glass rim above its base, for eq. 31's printed x-z reading (assumed)
+  adaptation_loops: [0, 1, 2]  # the DMP planner also evaluated with these adaptation loops
+  feasibility_swivel_grid: 720 # swivel steps of the orientation feasibility sweep
+  torque_stride: 5           # executability torque at every 5th sample (+ the last)
   bottle_tip_in_hand_m: null # (x_H, y_H, z_H) [m]; null = calibrated from demonstrated pours
   thresholds:                # success, eq. 36 (paper 2.6.2.6)
     position_mm: 15.0
@@ -262,10 +299,20 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   forearm_range_m: null
   arm_length_margin_m: 0.001 # a tape measure's resolution beyond the trained range
   limit_tolerance: 1.0e-9    # slack on mechanical/velocity limit checks (rounding only)
+  # Executability on every planned sample (DESIGN.md "Scoring and executability"):
+  end_speed_rad_s: 0.01      # the last sample's joint speed: "at rest"
+  start_tolerance_rad: 1.0e-9  # q[0] = q_start, qd[0] = qd_start (rounding only)
+  acceleration_deg_s2: [5000.0, 5000.0, 5000.0, 5000.0, 5000.0]   # sAA..wPS, finite differences
+  sea_peak_nm: [60.0, 60.0, 30.0, 30.0, null]   # paper 2.1.1; wPS not given: unchecked
+  body_mass_kg: 75.0         # human segments of the torque check (de Leva), pipeline.core.dynamics
+  replan_state_stride: 10    # states along the trained plans (every Nth sample) may start a replan
   max_batch: 65536           # .pt2 has a dynamic batch dim; the AOTI package is batch 1
   aoti: true
   compile_threads: 1
+  cpu_baseline: x86-64-v3    # AOTI package ISA: x86-64[-v2|-v3|-v4] (portable) or native
+  maps_dtype: float32        # rollout maps stored as float32 (float64 arithmetic)
   parity_tolerance_rad: 1.0e-6
+  parity_velocity_tolerance_rad_s: 1.0e-5   # float32 maps vs the float64 planner
   parity_chunk: 128          # rows per reference call (the planner gathers per-row rollout maps)
   parity_jobs: 2             # reference threads, each feeding its own fresh child process
   parity_pt2_every: 8        # AOTI package on every request; the .pt2 on every 8th batch too
@@ -283,9 +330,27 @@ rerun:
   enabled: true
   sample_trials_per_task: 2
   application_id: exo-lbd
+  arm_fps: 12.0              # URDF arm poses per second in the 3-D views (recording size ~ this)
+
+summary:                     # headline figures (reports/summary.json), each beside its target
+  figures:
+    - {name: ingest_trials_quarantined, file: ingest.json, key: quarantined, op: "==", target: 0}
+    - {name: ingest_wps_rmse_deg, file: ingest.json, key: wps_rmse_deg.smoothed, op: "<=", target: 1.0, unit: deg, needs_truth: true}
+    - {name: ingest_wps_smoothed_over_raw, file: ingest.json, key: wps_rmse_deg.smoothed_over_raw, op: "<=", target: 0.5, needs_truth: true}
+    - {name: ingest_clock_error_ms_max, file: ingest.json, key: clock.alignment_error_ms.max, op: "<=", target: 10.0, unit: ms, needs_truth: true}
+    - {name: segment_boundary_error_ms_p95, file: segment.json, key: vs_truth.used.boundary_error_p95_ms, op: "<=", target: 100.0, unit: ms, needs_truth: true}
+    - {name: segment_right_count_fraction, file: segment.json, key: vs_truth.used.trials_right_count_fraction, op: "==", target: 1.0, needs_truth: true}
+    - {name: fit_rmse_deg_median, file: fit.json, key: rmse_deg_median, op: "<=", target: 0.3, unit: deg}
+    - {name: train_goal_error_deg_median, file: train.json, key: summary.goal_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg}
+    - {name: train_goal_error_deg_p95, file: train.json, key: summary.goal_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg}
+    - {name: train_adaptation_mm_max, file: train.json, key: summary.adaptation_error_mm_max, op: "<=", target: 10.0, unit: mm}
+    - {name: dmp_success_ca_pct, file: evaluation.json, key: ca_success_rate.dmp, op: ">=", target: 100.0, unit: "%"}
+    - {name: dmp_success_gca_pct, file: evaluation.json, key: gca_success_rate, op: ">=", target: 99.0, unit: "%"}
+    - {name: export_parity_passed, file: export.json, key: parity.passed, op: "==", target: 1}
 
 paths:                       # where every stage reads and writes; dvc.yaml interpolates these keys
-  raw: data/raw              # recordings + trials.csv (+ truth/ and scene/ when simulated)
+  sim: data/sim              # simulated recordings + trials.csv, scene/, truth/: `simulate` only
+  recordings: data/sim       # what ingest reads: data/sim, or the lab's folder (docs/recordings.md)
   interim: data/interim
   segments: data/segments
   fit: data/fit

@@ -44,10 +44,11 @@ def _setup() -> dict[str, Any]:
     inputs = stage.load_inputs(paths)
     planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"],
                                   params).eval()
+    planner.maps = planner.maps.to(getattr(torch, params.export.maps_dtype))  # as the artifact
     subtasks = list(planner.subtasks)
     out_dir = paths["planner"]
     manifest = artifact.read_manifest(out_dir)
-    env = SafePlanner(planner, _envelope(manifest)).eval()
+    env = SafePlanner(planner, _envelope(manifest), 1.0 / planner.rate_hz).eval()
     gca = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     rest = rest_postures(rest_posture_from_params(params, inputs["demos"]), gca)
     plan, n_total = [], 0
@@ -68,12 +69,17 @@ def _envelope(manifest: dict[str, Any]):
 
     from pipeline.planner.envelope import Envelope
 
+    def unjson(value: Any) -> Any:  # "inf" is how the manifest writes infinity
+        if isinstance(value, list):
+            return [unjson(v) for v in value]
+        return np.inf if value == "inf" else value
+
     fields = {}
     for key, value in manifest["envelope"].items():
-        if key == "tolerance":
-            fields[key] = float(value)
+        if not isinstance(value, list):
+            fields[key] = float(unjson(value))
         else:
-            fields[key] = np.asarray(value, dtype=bool if key == "context_used" else float)
+            fields[key] = np.asarray(unjson(value), dtype=bool if key == "context_used" else float)
     return Envelope(**fields)
 
 
@@ -85,7 +91,7 @@ def _old(s: dict[str, Any]) -> tuple[float, Any]:
         for b in batches:
             parts.append(freeze.chained_requests(s["planner"], ids, b.contexts, b.arms, b.starts,
                                                  chunk=len(b.contexts)))
-    requests = tuple(torch.cat([p[k] for p in parts]) for k in range(4))
+    requests = tuple(torch.cat([p[k] for p in parts]) for k in range(5))
     result = freeze.parity_fresh_process(s["pt2"], s["safe"], requests, s["export"].parity_chunk)
     return time.perf_counter() - start, result
 

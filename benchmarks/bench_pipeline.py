@@ -14,7 +14,8 @@ import os
 from datetime import datetime
 from pathlib import Path
 
-STAGES = ("simulate", "ingest", "segment", "fit", "train", "evaluate", "export")
+from pipeline.cli import STAGES
+
 LOGS = Path("reports/logs")
 TARGET_S = 180.0
 EXPORT_TARGET_S = 60.0

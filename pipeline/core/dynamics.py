@@ -8,7 +8,8 @@ friction, SEA spring dynamics, motor rotor inertia and cuff compliance are not m
 
 Chain and frames
 ----------------
-The chain of `pipeline.urdf.nesm_urdf` / `pipeline.kinematics` (``docs/kinematics.md``): five
+The chain of `pipeline.core.urdf.nesm_urdf` / `pipeline.core.kinematics`
+(``docs/kinematics.md``): five
 revolute joints sAA, sFE, sIE, eFE, wPS (axes +x, +y, -z, -y, -z of the parent frame), links
 ``shoulder_aa_link``, ``shoulder_fe_link``, ``upper_arm_link`` (origin at the shoulder),
 ``forearm_link`` (origin at the elbow, (0, 0, -d3) in the upper-arm frame) and ``wrist_link``
@@ -98,7 +99,7 @@ LINKS: tuple[str, ...] = (
     "forearm_link",
     "wrist_link",
 )
-"""The moving link of each joint in `JOINTS` order (the child links of `pipeline.urdf`)."""
+"""The moving link of each joint in `JOINTS` order (the child links of `pipeline.core.urdf`)."""
 
 # Joint axes of the chain (pipeline.urdf / docs/kinematics.md): principal axis index and sign.
 _AXES: tuple[tuple[int, float], ...] = ((0, 1.0), (1, 1.0), (2, -1.0), (1, -1.0), (2, -1.0))
@@ -468,7 +469,7 @@ def urdf_from_inertials(
     inertials: tuple[LinkInertial, ...],
     name: str = "nesm_wrist",
 ) -> str:
-    """`pipeline.urdf.nesm_urdf` with an ``<inertial>`` element per moving link.
+    """`pipeline.core.urdf.nesm_urdf` with an ``<inertial>`` element per moving link.
 
     Existing ``<inertial>`` elements of those links are replaced; massless links get none. The
     four NESM joints' ``effort`` limits are set to `SEA_PEAK_NM` (wPS keeps nesm_urdf's value,
@@ -646,11 +647,12 @@ def _on_axis(axis: int, value: Any, zero: Any) -> tuple:
 
 
 def inverse_dynamics_torch(
-    q: Any, qd: Any, qdd: Any, params: LinkParams, gravity: float = GRAVITY
+    q: Any, qd: Any, qdd: Any, params: LinkParams, gravity: float = GRAVITY,
+    joint_axis: int = -1,
 ) -> Any:
     """Joint torques by a pure-torch recursive Newton-Euler algorithm (batched).
 
-    Link frames as in `pipeline.urdf`; every vector is kept as three (...,) component tensors
+    Link frames as in `pipeline.core.urdf`; every vector is kept as three (...,) component tensors
     and every product is written out, so the graph has only elementwise ops, indexing and sums
     (no matmul, no data-dependent control flow) and traces with ``torch.export``. Gravity enters
     as the base's fictitious upward acceleration (0, 0, +gravity).
@@ -666,15 +668,22 @@ def inverse_dynamics_torch(
         unsqueeze them to (B, 1) for trajectories q (B, T, 5)).
     gravity : float
         [m/s^2] along -z of the base frame.
+    joint_axis : int
+        Axis of q, qd, qdd (and of the result) that holds the five joints; ``...`` are the other
+        axes, in order. ``0`` suits joint-major data (5, B, T): each joint's samples are then
+        contiguous, which a compiled graph vectorises.
 
     Returns
     -------
     Tensor (..., 5)
-        Torques [Nm] each joint must apply, in the broadcast shape of inputs and params.
+        Torques [Nm] each joint must apply, in the broadcast shape of inputs and params (the
+        joints on `joint_axis`).
     """
     import torch
 
     q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
+    if joint_axis not in (-1, q.dim() - 1):
+        q, qd, qdd = (x.movedim(joint_axis, -1) for x in (q, qd, qdd))
     zero = torch.zeros_like(q[..., 0])
     w = dw = (zero, zero, zero)  # angular velocity / acceleration of the parent, parent frame
     acc = (zero, zero, zero + gravity)  # linear acceleration of the parent's origin
@@ -709,7 +718,7 @@ def inverse_dynamics_torch(
         origin = (p[..., i, 0], p[..., i, 1], p[..., i, 2])
         f_child = _rotate(axis, c, s, f)  # into the parent frame
         n_child = _add(_rotate(axis, c, s, n), _cross(origin, f_child))
-    return torch.stack(tau, dim=-1)
+    return torch.stack(tau, dim=joint_axis if joint_axis >= 0 else -1)
 
 
 # --------------------------------------------------------------------------- actuator limits

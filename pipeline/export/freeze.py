@@ -45,8 +45,9 @@ def chained_requests(
     """Every (position, arm) pair of one task planned through its subtasks in order.
 
     Each subtask starts where the previous one's valid samples end (the first from `rest`), as
-    the controller chains them. Returns the planner inputs of every step, rows grouped by chunk
-    then subtask: index (R,), context (R, 6), arm_lengths (R, 2), q_start (R, 5).
+    the controller chains them, at rest (qd_start = 0, as `evaluate` chains them). Returns the
+    planner inputs of every step, rows grouped by chunk then subtask: index (R,), context (R, 6),
+    arm_lengths (R, 2), q_start (R, 5), qd_start (R, 5).
 
     Parameters
     ----------
@@ -56,17 +57,18 @@ def chained_requests(
     ctx_all = torch.as_tensor(np.repeat(np.asarray(contexts, float), n_arm, 0))
     arm_all = torch.as_tensor(np.tile(np.asarray(arms, float), (n_pos, 1)))
     q_all = torch.as_tensor(np.tile(np.asarray(rest, float), (n_pos, 1)))
-    out: list[list[torch.Tensor]] = [[], [], [], []]
+    out: list[list[torch.Tensor]] = [[], [], [], [], []]
     with torch.no_grad():
         for start in range(0, len(ctx_all), chunk):
             ctx, arm = ctx_all[start:start + chunk], arm_all[start:start + chunk]
             q0 = q_all[start:start + chunk]
+            qd0 = torch.zeros_like(q0)
             rows = torch.arange(len(ctx))
             for s in subtask_indices:
                 index = torch.full((len(ctx),), int(s), dtype=torch.int64)
-                for k, t in enumerate((index, ctx, arm, q0)):
+                for k, t in enumerate((index, ctx, arm, q0, qd0)):
                     out[k].append(t)
-                q, _, n_valid = planner(index, ctx, arm, q0)
+                q, _, n_valid = planner(index, ctx, arm, q0, qd0)
                 q0 = q[rows, n_valid - 1].clone()
     return tuple(torch.cat(parts) for parts in out)
 
@@ -83,6 +85,7 @@ def example_inputs(batch: int, n_subtasks: int) -> tuple[torch.Tensor, ...]:
         torch.arange(batch, dtype=torch.int64) % n_subtasks,
         torch.zeros(batch, CONTEXT_WIDTH, dtype=f64),
         torch.full((batch, 2), 0.32, dtype=f64),
+        torch.zeros(batch, len(JOINTS), dtype=f64),
         torch.zeros(batch, len(JOINTS), dtype=f64),
     )
 
@@ -105,32 +108,125 @@ def aoti_metadata(manifest_core: Mapping[str, Any]) -> dict[str, str]:
 
     The consumer names refusal reasons, subtasks and joints from it without parsing JSON.
     """
+    baseline = manifest_core["cpu_baseline"]
     meta = {
         "exo_lbd.schema_version": SCHEMA_VERSION,
         "exo_lbd.joints": ",".join(JOINTS),
         "exo_lbd.subtasks": ",".join(manifest_core["subtasks"]),
         "exo_lbd.dt_s": repr(float(manifest_core["time_grid"]["dt_s"])),
+        "exo_lbd.t_max_steps": str(int(manifest_core["time_grid"]["t_max_steps"])),
+        "exo_lbd.cpu_baseline": baseline["name"],
+        "exo_lbd.cpu_features": ",".join(baseline["required_features"]),
+        "exo_lbd.status_layout": "reasons=bits0-15;joint=bits16-19(15=none);"
+                                 "sample=bits20-51(minus1,0=none)",
     }
     for bit, (name, text) in STATUS.items():
         meta[f"exo_lbd.status.{bit}"] = f"{name}: {text}"
     return meta
 
 
+# --------------------------------------------------------------------------------------------
+# CPU baseline of the compiled package
+# --------------------------------------------------------------------------------------------
+
+# x86-64 micro-architecture levels (the psABI's, as gcc's -march=x86-64-vN): the CPU flags (as
+# /proc/cpuinfo and cpuid name them) each level adds, and inductor's vector width for it.
+_X86_LEVELS: dict[str, tuple[tuple[str, ...], int]] = {
+    "x86-64": (("cmov", "cx8", "fpu", "fxsr", "mmx", "sse", "sse2"), 0),
+    "x86-64-v2": (("cx16", "lahf_lm", "popcnt", "sse4_1", "sse4_2", "ssse3"), 0),
+    "x86-64-v3": (("avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave"), 256),
+    "x86-64-v4": (("avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"), 512),
+}
+CPU_BASELINES = (*_X86_LEVELS, "native")
+
+
+def cpu_baseline(name: str) -> dict[str, Any]:
+    """What a package compiled for `name` needs: gcc ``-march``, inductor's SIMD width, and the
+    CPU features (cumulative over the x86-64 levels) the loaders check before loading it.
+
+    ``native`` is the build machine itself: its flags of every level become the requirement.
+    """
+    if name == "native":
+        flags = host_cpu_flags()
+        required = [f for feats, _ in _X86_LEVELS.values() for f in feats if f in flags]
+        simd = 512 if "avx512f" in flags else 256 if "avx2" in flags else 0
+        return {"name": name, "march": "native", "simdlen": simd, "required_features": required}
+    if name not in _X86_LEVELS:
+        raise ValueError(f"cpu baseline must be one of {CPU_BASELINES}, got {name!r}")
+    required: list[str] = []
+    for level, (feats, simd) in _X86_LEVELS.items():
+        required += feats
+        if level == name:
+            return {"name": name, "march": name, "simdlen": simd,
+                    "required_features": required}
+    raise AssertionError("unreachable")
+
+
+def host_cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> set[str]:
+    """The CPU flags of this machine (the first ``flags`` line of /proc/cpuinfo)."""
+    for line in cpuinfo.read_text().splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    raise PlannerArtifactError(f"{cpuinfo}: no flags line; cannot tell this CPU's features")
+
+
+_INPUT_CHECK_ENV = "env_var_value != nullptr && env_var_value[0] != '0'"
+
+
+def _checked_wrapper_class() -> type:
+    """The stack-allocating CPU wrapper with its input checks always on.
+
+    AOTInductor generates a check of every input's dtype, sizes, strides and device before the
+    kernels run, but runs it only when ``AOTI_RUNTIME_CHECK_INPUTS`` is set in the consumer's
+    environment; here the generated condition is ``true``, so the package refuses a wrong input
+    (a ``std::runtime_error`` naming the input and what differs) whoever loads it.
+    """
+    from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
+
+    class CheckedCppWrapperCpuArrayRef(CppWrapperCpuArrayRef):
+        @staticmethod
+        def create(is_subgraph, subgraph_name, parent_wrapper, partition_signatures=None):
+            return CheckedCppWrapperCpuArrayRef()
+
+        def generate_input_output_runtime_checks(self) -> None:
+            super().generate_input_output_runtime_checks()
+            replaced = 0
+            for buf in (self.prefix, getattr(self.prefix, "aot", None)):
+                lines = getattr(buf, "_lines", None)
+                if lines is None:
+                    continue
+                for i, line in enumerate(lines):
+                    if isinstance(line, str) and _INPUT_CHECK_ENV in line:
+                        lines[i] = line.replace(_INPUT_CHECK_ENV, "true")
+                        replaced += 1
+            if not replaced:
+                raise PlannerArtifactError(
+                    "this torch's AOTInductor input checks look different: cannot switch them "
+                    "on in the package (pipeline.export.freeze._checked_wrapper_class)")
+
+    return CheckedCppWrapperCpuArrayRef
+
+
+_CHECKED_WRAPPER: list[type] = []
+
+
 def _use_stack_allocating_wrapper() -> None:
-    """Make AOTInductor's CPU C++ wrapper the stack-allocating one for this process.
+    """Make AOTInductor's CPU C++ wrapper the stack-allocating one, with its input checks always
+    on (`_checked_wrapper_class`), for this process.
 
     Inductor picks the wrapper class once, at its first compile in a process, from
     ``aot_inductor.allow_stack_allocation``; a compile that ran earlier in the same process
     (another test, a ``torch.compile``) would silently keep the heap-allocating class.
     """
     from torch._inductor.codegen import common
-    from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
 
+    if not _CHECKED_WRAPPER:
+        _CHECKED_WRAPPER.append(_checked_wrapper_class())
     common.init_backend_registration()
     cpu = common.device_codegens["cpu"]
-    if cpu.cpp_wrapper_codegen is not CppWrapperCpuArrayRef:
+    if cpu.cpp_wrapper_codegen is not _CHECKED_WRAPPER[0]:
         common.device_codegens["cpu"] = dataclasses.replace(
-            cpu, cpp_wrapper_codegen=CppWrapperCpuArrayRef)
+            cpu, cpp_wrapper_codegen=_CHECKED_WRAPPER[0])
 
 
 def aoti_heap_buffers(package_path: Path) -> int:
@@ -151,6 +247,7 @@ def compile_aoti(
     package_path: Path,
     metadata: Mapping[str, str],
     compile_threads: int = 1,
+    baseline: Mapping[str, Any] | None = None,
 ) -> Path:
     """AOTInductor package of `program` at `package_path` (C++-loadable, batch as exported).
 
@@ -158,11 +255,19 @@ def compile_aoti(
     batch 1 the planner's ~60 small intermediates otherwise cost a malloc and a TensorImpl each,
     half of the cycle time (`benchmarks/bench_export.py`: 121 -> 60 µs from C++). Inductor
     applies it only when the graph has no extern kernel (hence no matmul in the planner, see
-    `pipeline.planner._matvec`) and the intermediates fit in 100 KiB.
+    `pipeline.planner.runtime._matvec`) and the intermediates fit in 100 KiB.
+
+    `baseline` (`cpu_baseline`, default x86-64-v3) sets gcc's ``-march`` and inductor's SIMD width,
+    so the package runs on every CPU of that level, not only on the build machine's; the
+    generated input checks are always on (`_checked_wrapper_class`).
     """
+    baseline = dict(baseline or cpu_baseline("x86-64-v3"))
     os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", str(compile_threads))
     configs = {"compile_threads": compile_threads, "aot_inductor.metadata": dict(metadata),
                "aot_inductor.allow_stack_allocation": True}
+    if baseline["name"] != "native":
+        configs["cpp.march"] = baseline["march"]
+        configs["cpp.simdlen"] = int(baseline["simdlen"])
     _use_stack_allocating_wrapper()
     out = torch._inductor.aoti_compile_and_package(
         program, package_path=str(package_path), inductor_configs=configs
@@ -185,16 +290,30 @@ def json_hash(value: Any) -> str:
     return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()
 
 
+# Tracked files a run itself rewrites (DVC's lock file, the metrics the stages write): a change
+# there says nothing about the code or params the artifact was built from.
+RUN_OUTPUTS = ("dvc.lock", "reports/")
+
+
 def git_revision(repo: Path) -> dict[str, Any]:
-    """``git rev-parse HEAD`` and whether the work tree is dirty; "unknown" outside git."""
+    """``git rev-parse HEAD`` and whether code or params differ from it; "unknown" outside git.
+
+    ``dirty`` is true when a tracked file other than the run's own outputs (`RUN_OUTPUTS`:
+    ``dvc.lock``, ``reports/``) differs from the commit, so a clean ``make repro`` (which
+    rewrites dvc.lock and the metrics) is not dirty; ``changed`` lists those files.
+    """
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True,
                              text=True, check=True, timeout=20).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
-                               capture_output=True, text=True, check=True, timeout=20).stdout
-        return {"revision": rev, "dirty": bool(dirty.strip())}
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=repo, capture_output=True, text=True, check=True,
+                                timeout=20).stdout
     except (OSError, subprocess.SubprocessError):
-        return {"revision": "unknown", "dirty": None}
+        return {"revision": "unknown", "dirty": None, "changed": []}
+    changed = sorted(line[3:].strip() for line in status.splitlines() if line.strip())
+    code = [f for f in changed
+            if not any(f == o or (o.endswith("/") and f.startswith(o)) for o in RUN_OUTPUTS)]
+    return {"revision": rev, "dirty": bool(code), "changed": code}
 
 
 
@@ -249,7 +368,7 @@ def run_aoti(inputs):
 
 for line in sys.stdin:
     src, dst, names = line.split()
-    inputs = torch.load(src)
+    inputs = torch.load(src, weights_only=True)
     out = {}
     with torch.no_grad():
         for name in names.split(","):
@@ -260,6 +379,59 @@ for line in sys.stdin:
 """
 
 PROGRAMS = ("pt2", "aoti")
+
+
+def maps_parity(
+    artifact_module: nn.Module,
+    float64_module: nn.Module,
+    inputs: Sequence[torch.Tensor],
+    chunk: int = 128,
+) -> dict[str, Any]:
+    """The artifact's planner (maps stored as float32) against the float64 one, in process.
+
+    Values are compared on the samples below n_valid of rows both accept; rows whose status
+    differs (a check sitting within rounding of its limit) are counted, not compared.
+    """
+    result = MapsParity()
+    with torch.no_grad():
+        for part in chunks(inputs, chunk):
+            result.add(artifact_module(*part), float64_module(*part))
+    return result.as_dict()
+
+
+@dataclass
+class MapsParity:
+    """`maps_parity` folded in batch by batch (`add`), so the parity pass can compute it on the
+    same requests as it goes; `as_dict` is `maps_parity`'s result."""
+
+    max_abs_q_rad: float = 0.0
+    max_abs_qd_rad_s: float = 0.0
+    n_compared: int = 0
+    n_status_differ: int = 0
+
+    def add(self, got: Sequence[torch.Tensor], ref64: Sequence[torch.Tensor]) -> None:
+        """The artifact planner's outputs `got` against the float64 planner's `ref64` (q, qd,
+        n_valid, status) on the same requests."""
+        q, qd, n_valid, status = got
+        q64, qd64, _, status64 = ref64
+        self.n_status_differ += int((status != status64).sum())
+        ok = (status == 0) & (status64 == 0)
+        mask = (torch.arange(q.shape[1])[None, :] < n_valid[:, None]) & ok[:, None]
+        self.n_compared += int(ok.sum())
+        if mask.any():
+            self.max_abs_q_rad = max(self.max_abs_q_rad, float((q - q64).abs()[mask].max()))
+            self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s,
+                                        float((qd - qd64).abs()[mask].max()))
+
+    def merge(self, other: MapsParity) -> None:
+        self.max_abs_q_rad = max(self.max_abs_q_rad, other.max_abs_q_rad)
+        self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s, other.max_abs_qd_rad_s)
+        self.n_compared += other.n_compared
+        self.n_status_differ += other.n_status_differ
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"max_abs_q_rad": self.max_abs_q_rad, "max_abs_qd_rad_s": self.max_abs_qd_rad_s,
+                "n_compared": self.n_compared, "n_status_differ": self.n_status_differ}
 
 
 class FreshProcessPlanner:
@@ -321,7 +493,7 @@ class FreshProcessPlanner:
         if self._proc.stdout.readline().strip() != "done":
             raise PlannerArtifactError(
                 f"{self.pt2_path}: fresh process failed on chunk {n}: {self._child_errors()}")
-        out = torch.load(dst)
+        out = torch.load(dst, weights_only=True)
         src.unlink()
         dst.unlink()
         return out
@@ -431,7 +603,7 @@ class ChainedBatch:
     subtask_indices: tuple[int, ...]
     contexts: np.ndarray  # (R, 6) [m], zero-padded
     arms: np.ndarray  # (R, 2) [m]
-    starts: np.ndarray  # (R, 5) [rad] the first subtask's start
+    starts: np.ndarray  # (R, 5) [rad] the first subtask's start (at rest: qd_start = 0)
 
 
 def chained_batches(
@@ -457,6 +629,7 @@ class ChainedParity:
     result: ParityResult
     pt2: ParityResult | None
     seconds: float
+    maps: MapsParity | None = None  # `safe` against `float64` on every request, when given
 
 
 def chained_parity(
@@ -467,6 +640,7 @@ def chained_parity(
     jobs: int = 1,
     pt2_sample_every: int = 1,
     progress: Any = None,
+    float64: nn.Module | None = None,
 ) -> ChainedParity:
     """The frozen artifact against the in-process `safe` planner on chained requests, in fresh
     processes that cannot import this project.
@@ -478,7 +652,8 @@ def chained_parity(
     (the controller's program) answers every request and the `.pt2` program every
     `pt2_sample_every`-th batch as well; without, the `.pt2` answers every request. `jobs`
     threads each own a child (the eager reference spends its time in torch kernels, which drop
-    the GIL).
+    the GIL). With `float64` (the same planner with float64 maps, behind the same envelope),
+    `safe` is also compared with it on every request (`MapsParity`, as `maps_parity`).
     """
     import queue
     import threading
@@ -492,7 +667,7 @@ def chained_parity(
     done: queue.Queue[Any] = queue.Queue()
 
     def worker() -> None:
-        main, sampled = ParityResult.empty(), ParityResult.empty()
+        main, sampled, maps = ParityResult.empty(), ParityResult.empty(), MapsParity()
         try:
             with FreshProcessPlanner(pt2_path, aoti_path=aoti_path) as child, torch.no_grad():
                 main.project_importable_in_child = sampled.project_importable_in_child = bool(
@@ -505,9 +680,9 @@ def chained_parity(
                     programs = programs_all
                     if aoti_path is not None and k % pt2_sample_every == 0:
                         programs = ("aoti", "pt2")
-                    _chained_batch(safe, batch, child, programs, main, sampled)
+                    _chained_batch(safe, batch, child, programs, main, sampled, float64, maps)
                     done.put(1)
-            done.put((main, sampled))
+            done.put((main, sampled, maps))
         except BaseException as exc:  # reported by the caller
             done.put(exc)
 
@@ -526,13 +701,14 @@ def chained_parity(
             finals.append(item)
     for t in threads:
         t.join()
-    result, pt2 = ParityResult.empty(), ParityResult.empty()
-    for main, sampled in finals:
+    result, pt2, maps = ParityResult.empty(), ParityResult.empty(), MapsParity()
+    for main, sampled, part in finals:
         result.merge(main)
         pt2.merge(sampled)
-    if aoti_path is None:
-        return ChainedParity(Path(pt2_path).name, result, None, time.perf_counter() - started)
-    return ChainedParity(Path(aoti_path).name, result, pt2, time.perf_counter() - started)
+        maps.merge(part)
+    name = Path(pt2_path if aoti_path is None else aoti_path).name
+    return ChainedParity(name, result, None if aoti_path is None else pt2,
+                         time.perf_counter() - started, None if float64 is None else maps)
 
 
 def chained_reference(
@@ -545,10 +721,11 @@ def chained_reference(
     ctx = torch.as_tensor(batch.contexts)
     arm = torch.as_tensor(batch.arms)
     q0 = torch.as_tensor(batch.starts)
+    qd0 = torch.zeros_like(q0)  # chained at rest, as `chained_requests` and `evaluate` chain
     rows = torch.arange(len(ctx))
     for s in batch.subtask_indices:
         index = torch.full((len(ctx),), int(s), dtype=torch.int64)
-        request = (index, ctx, arm, q0)
+        request = (index, ctx, arm, q0, qd0)
         ref = safe(*request)
         # Rows the envelope passes carry the planner's plan in the reference (the guard only
         # masks refused rows); the refused ones are planned again, unguarded, for their end.
@@ -566,13 +743,17 @@ def chained_reference(
 def _chained_batch(
     safe: nn.Module, batch: ChainedBatch, child: FreshProcessPlanner,
     programs: Sequence[str], main: ParityResult, sampled: ParityResult,
+    float64: nn.Module | None = None, maps: MapsParity | None = None,
 ) -> None:
     """One batch through its task's subtasks: each request goes to the child as soon as it is
-    known, so the child answers while this thread computes the next reference."""
+    known, so the child answers while this thread computes the next reference (and, with
+    `float64`, the float64 planner's answer, folded into `maps`)."""
     in_flight = []
     for request, ref in chained_reference(safe, batch):
         child.submit(request, programs)
         in_flight.append(ref)
+        if float64 is not None and maps is not None:
+            maps.add(ref, float64(*request))
     for ref in in_flight:
         got = child.result()
         main.add(got[programs[0]], ref)

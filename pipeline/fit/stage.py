@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import tempfile
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,11 +24,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import rerun as rr
-import rerun.blueprint as rrb
 from joblib import Parallel, delayed
 
 from pipeline.core import dmp
+from pipeline.core.atomic import atomic_dir
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.logs import progress, setup_stage_logging
@@ -36,14 +35,9 @@ from pipeline.core.params import load_params, stage_sections
 from pipeline.core.schema import check_table
 from pipeline.core.stream import ParquetStream
 from pipeline.core.tasks import SUBTASK_IDS
-from pipeline.core.viz import (
-    attach_warnings,
-    close_recording,
-    log_scalars_over_time,
-    open_recording,
-)
 from pipeline.fit.errors import FitInputError
 from pipeline.fit.params import SECTIONS, FitParams
+from pipeline.fit.recording import record
 
 STAGE = "fit"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
@@ -287,87 +281,11 @@ def _table(
     return basis_rows, pd.DataFrame(dmp_rows, columns=list(DMP_TABLE))
 
 
-def _blueprint(trials: list[str], subtasks: list[str]) -> rrb.Blueprint:
-    trial_tabs = [
-        rrb.Grid(
-            *[
-                rrb.TimeSeriesView(origin=f"/trials/{tid}/{jn}", name=f"{tid} {jn} [deg]")
-                for jn in JOINTS
-            ],
-            name=tid,
-        )
-        for tid in trials
-    ]
-    kernel_tabs = [
-        rrb.Grid(
-            *[
-                rrb.Spatial2DView(
-                    origin=f"/kernels/{sub}/{jn}", name=f"{sub} {jn}: ψ over phase x (×100)"
-                )
-                for jn in JOINTS
-            ],
-            name=f"kernels {sub}",
-        )
-        for sub in subtasks
-    ]
-    return rrb.Blueprint(
-        rrb.Tabs(*trial_tabs, *kernel_tabs, rrb.TextLogView(origin="/logs")), collapse_panels=True
-    )
-
-
-def _record_kernels(rec: rr.RecordingStream, sub: str, model: dmp.SubtaskModel) -> None:
-    x = np.linspace(0.0, 1.0, 400)
-    for j, jn in enumerate(JOINTS):
-        psi = dmp.kernels(x, model.basis.centres[j], model.basis.widths[j])  # (T, N)
-        # Phase on the horizontal axis, activation ×100 so the plot is not a flat line.
-        strips = [np.stack([100 * x, -100 * psi[:, i]], axis=1) for i in range(psi.shape[1])]
-        rec.log(f"kernels/{sub}/{jn}/psi", rr.LineStrips2D(strips), static=True)
-        cp_x = dmp.phase(model.critical_points[j], model.basis.constants.alpha_x)
-        rec.log(
-            f"kernels/{sub}/{jn}/critical_points",
-            rr.Points2D(
-                np.stack([100 * cp_x, np.zeros_like(cp_x)], axis=1), radii=1.0, colors=[255, 80, 80]
-            ),
-            static=True,
-        )
-
-
-def _record_trial(
-    rec: rr.RecordingStream,
-    tid: str,
-    path: Path,
-    results: dict[str, SubtaskResult],
-    items: dict[tuple[str, str], tuple[int, dict]],
-    p: FitParams,
-) -> None:
-    t_trial, q_trial, _ = _read_trial(path)
-    for sub, res in results.items():
-        if (tid, sub) not in items:
-            continue
-        i, it = items[(tid, sub)]
-        demo = _cut(t_trial, q_trial, it["t_start"], it["t_end"], p)
-        maps = dmp.model_maps(res.model, p.grid_samples)
-        rec_q = dmp.reconstruct(
-            maps, demo.s, res.q0[i], res.g[i], res.scale[i][:, None] * res.weights[i]
-        )
-        t = it["t_start"] + demo.s * demo.tau
-        for j, jn in enumerate(JOINTS):
-            log_scalars_over_time(
-                rec,
-                f"trials/{tid}/{jn}/{sub}",
-                t,
-                np.degrees(np.stack([demo.q[j], rec_q[:, j]], axis=1)),
-                ["demo", "dmp"],
-            )
-            cp_t = it["t_start"] + it["points"][j] * demo.tau
-            if len(cp_t):
-                log_scalars_over_time(
-                    rec,
-                    f"trials/{tid}/{jn}/{sub}",
-                    cp_t,
-                    np.degrees(np.interp(cp_t, t, demo.q[j]))[:, None],
-                    ["critical_points"],
-                )
+def trial_demos(path: Path, p: FitParams) -> Any:
+    """``demo_of(item)``: the demonstration of one of this trial's items, cut and smoothed
+    again from the trial table (as pass 1 did: the same numbers), for the recording."""
+    t, q, _ = _read_trial(path)
+    return lambda it: _cut(t, q, it["t_start"], it["t_end"], p)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -397,68 +315,74 @@ def main(argv: list[str] | None = None) -> int:
     groups = dict(tuple(spans.groupby("trial_id")))
     main_variant: Variant = (p.n_kernels, p.allocation)
     sweep_variants: list[Variant] = [(n, a) for n in p.sweep_kernels for a in ALLOCATIONS]
-    # Pass 1 leaves each trial's smoothed demonstrations beside the outputs (the workers of a
-    # cluster see the same folder), pass 2 reads them back one at a time; removed at the end.
-    spill_root = worker_path(paths["fit"]).parent
-    spill_root.mkdir(parents=True, exist_ok=True)
-    with parallel_backend(params.compute, p.n_jobs) as engine, tempfile.TemporaryDirectory(
-        prefix=".fit-demos-", dir=spill_root
-    ) as spill:
-        log.info("per-trial work on %s", engine)
-        # Pass 1, over trials: each demonstration's summary (critical points, q0, g, range, tau).
-        jobs = (
-            delayed(prepare_trial)(trial_paths[tid], groups[tid], p, Path(spill))
-            for tid in trials
-        )
-        prepared = [
-            it
-            for res in progress(
-                Parallel(return_as="generator")(jobs), desc=f"{STAGE}: demos", total=len(trials)
+    # The whole output is built in the stage's temporary folder and published only when complete
+    # (pipeline.core.atomic). Pass 1 leaves each trial's smoothed demonstrations in a spill folder
+    # inside it (the workers of a cluster see the same folder; a killed run's is removed with
+    # it), pass 2 reads them back one at a time; the spill is removed before publishing.
+    with atomic_dir(paths["fit"]) as out:
+        spill = worker_path(out) / ".demos"
+        spill.mkdir()
+        with parallel_backend(params.compute, p.n_jobs) as engine:
+            log.info("per-trial work on %s", engine)
+            # Pass 1, over trials: each demonstration's summary (critical points, q0, g, range,
+            # tau).
+            jobs = (
+                delayed(prepare_trial)(trial_paths[tid], groups[tid], p, spill) for tid in trials
             )
-            for it in res
-        ]
-        skipped = [it for it in prepared if "skipped" in it]
-        for it in skipped:
-            log.warning(
-                "%s %s: skipped, the subtask spans a data gap (ingest.max_gap_s)",
-                it["trial_id"],
-                it["subtask"],
+            prepared = [
+                it
+                for res in progress(
+                    Parallel(return_as="generator")(jobs), desc=f"{STAGE}: demos",
+                    total=len(trials)
+                )
+                for it in res
+            ]
+            skipped = [it for it in prepared if "skipped" in it]
+            for it in skipped:
+                log.warning(
+                    "%s %s: skipped, the subtask spans a data gap (ingest.max_gap_s)",
+                    it["trial_id"],
+                    it["subtask"],
+                )
+            by_sub: dict[str, list[dict[str, Any]]] = {}
+            for it in prepared:
+                if "skipped" not in it:
+                    by_sub.setdefault(it["subtask"], []).append(it)
+            subtasks = [s for s in SUBTASK_IDS if s in by_sub]
+            variants = list(dict.fromkeys([main_variant, *sweep_variants]))
+            models = {s: subtask_models(by_sub[s], p, variants) for s in subtasks}
+            # Pass 2, over subtasks: every demonstration fitted, one at a time.
+            log.info("fit + kernel-count sweep %s x %s", p.sweep_kernels, ALLOCATIONS)
+            jobs = (
+                delayed(fit_subtask_streamed)(by_sub[s], models[s], main_variant, sweep_variants,
+                                              p)
+                for s in subtasks
             )
-        by_sub: dict[str, list[dict[str, Any]]] = {}
-        for it in prepared:
-            if "skipped" not in it:
-                by_sub.setdefault(it["subtask"], []).append(it)
-        subtasks = [s for s in SUBTASK_IDS if s in by_sub]
-        variants = list(dict.fromkeys([main_variant, *sweep_variants]))
-        models = {s: subtask_models(by_sub[s], p, variants) for s in subtasks}
-        # Pass 2, over subtasks: every demonstration fitted, one at a time.
-        log.info("fit + kernel-count sweep %s x %s", p.sweep_kernels, ALLOCATIONS)
-        jobs = (
-            delayed(fit_subtask_streamed)(by_sub[s], models[s], main_variant, sweep_variants, p)
-            for s in subtasks
-        )
-        results = dict(
-            zip(
-                subtasks,
-                progress(Parallel(return_as="generator")(jobs), f"{STAGE}: fit", len(subtasks)),
-                strict=True,
+            results = dict(
+                zip(
+                    subtasks,
+                    progress(Parallel(return_as="generator")(jobs), f"{STAGE}: fit",
+                             len(subtasks)),
+                    strict=True,
+                )
             )
-        )
+        shutil.rmtree(spill)  # not part of the output
 
-    meta = episodes.set_index("trial_id")
-    paths["fit"].mkdir(parents=True, exist_ok=True)
-    basis_parts, rmse_parts = [], []
-    with ParquetStream(paths["fit"] / "dmp.parquet", compression="snappy",
-                       schema=DMP_ARROW) as dmp_out:
-        for sub in subtasks:
-            b, d = _table(sub, results[sub], by_sub[sub], meta)
-            check_table(d, DMP_TABLE, str(paths["fit"] / "dmp.parquet"), extra=[], finite=True)
-            dmp_out.write(d)
-            basis_parts.append(b)
-            rmse_parts.append(d[["subtask", "joint", "rmse"]])
-    basis_table = pd.concat(basis_parts, ignore_index=True)
-    check_table(basis_table, BASIS, str(paths["fit"] / "basis.parquet"), extra=[], finite=True)
-    basis_table.to_parquet(paths["fit"] / "basis.parquet", index=False)
+        meta = episodes.set_index("trial_id")
+        basis_parts, rmse_parts = [], []
+        with ParquetStream(out / "dmp.parquet", compression="snappy",
+                           schema=DMP_ARROW) as dmp_out:
+            for sub in subtasks:
+                b, d = _table(sub, results[sub], by_sub[sub], meta)
+                check_table(d, DMP_TABLE, str(paths["fit"] / "dmp.parquet"), extra=[],
+                            finite=True)
+                dmp_out.write(d)
+                basis_parts.append(b)
+                rmse_parts.append(d[["subtask", "joint", "rmse"]])
+        basis_table = pd.concat(basis_parts, ignore_index=True)
+        check_table(basis_table, BASIS, str(paths["fit"] / "basis.parquet"), extra=[],
+                    finite=True)
+        basis_table.to_parquet(out / "basis.parquet", index=False)
     rmse_table = pd.concat(rmse_parts, ignore_index=True)
 
     plot_rows = []
@@ -518,25 +442,7 @@ def main(argv: list[str] | None = None) -> int:
             for _, g in episodes[episodes["trial_id"].isin(trials)].groupby("task")
             for tid in g["trial_id"].head(n)
         ]
-        rec = open_recording(
-            STAGE,
-            params.seed,
-            _blueprint(sample, subtasks),
-            rrd_dir=paths["reports"] / "rerun",
-            application_id=params.rerun.application_id,
-        )
-        handler = attach_warnings(rec)
-        try:
-            for sub in subtasks:
-                _record_kernels(rec, sub, results[sub].model)
-            index = {
-                (it["trial_id"], sub): (i, it)
-                for sub in subtasks
-                for i, it in enumerate(by_sub[sub])
-            }
-            for tid in sample:
-                _record_trial(rec, tid, trial_paths[tid], results, index, p)
-        finally:
-            logging.getLogger().removeHandler(handler)
-            close_recording(rec)
+        demos = {tid: trial_demos(trial_paths[tid], p) for tid in sample}
+        record(params, sample, subtasks, results, by_sub, skipped, paths["reports"] / "rerun",
+               lambda it: demos[it["trial_id"]](it))
     return 0

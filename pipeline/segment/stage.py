@@ -1,11 +1,12 @@
 """Stage `segment`: subtask boundaries of every ingested trial (contracts.md "data/segments/").
 
-``python -m pipeline segment [--params params.yaml] [--interim data/interim] [--raw data/raw]
-[--out data/segments] [--reports reports]``
+``python -m pipeline segment [--params params.yaml]``
 
 Both methods run on every trial: `events` (trigger windows) where the log has start/end events,
 and `kinematic` (speed, dwell, the task's known subtask count). The events result is used
-downstream when it exists. Where `data/raw/truth/boundaries.parquet` exists both are scored.
+downstream when it exists. Where `<paths.recordings>/truth/boundaries.parquet` exists (simulated
+recordings; real ones have no truth) both are scored. `paths.segments` is written whole or not at
+all (`pipeline.core.atomic`).
 """
 
 from __future__ import annotations
@@ -18,25 +19,19 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import rerun as rr
-import rerun.blueprint as rrb
 from joblib import Parallel, delayed
 
+from pipeline.core.atomic import atomic_dir
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.schema import EVENTS, SchemaError, check_table
 from pipeline.core.tasks import TASKS
-from pipeline.core.viz import (
-    attach_warnings,
-    close_recording,
-    log_scalars_over_time,
-    open_recording,
-)
 from pipeline.segment import boundaries as sg
 from pipeline.segment.errors import SegmentInputError
 from pipeline.segment.params import SECTIONS
+from pipeline.segment.recording import record
 
 STAGE = "segment"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
@@ -143,53 +138,6 @@ def _agreement(all_rows: pd.DataFrame) -> dict[str, Any]:
     }
 
 
-def _blueprint(trials: list[str]) -> rrb.Blueprint:
-    tabs = [
-        rrb.Vertical(
-            rrb.TimeSeriesView(origin=f"/trials/{tid}/joints", name=f"{tid}: joints [deg]"),
-            rrb.TimeSeriesView(origin=f"/trials/{tid}/speed", name=f"{tid}: speed [deg/s]"),
-            rrb.TimeSeriesView(
-                origin=f"/trials/{tid}/subtask",
-                name=f"{tid}: subtask index per method (0 = between)",
-            ),
-            name=tid,
-        )
-        for tid in trials
-    ]
-    return rrb.Blueprint(
-        rrb.Tabs(*tabs) if tabs else rrb.TextLogView(origin="/logs"), collapse_panels=True
-    )
-
-
-def _subtask_signal(t: np.ndarray, spans: pd.DataFrame, order: list[str]) -> np.ndarray:
-    sig = np.zeros_like(t)
-    for _, r in spans.iterrows():
-        sig[(t >= r["t_start"]) & (t <= r["t_end"])] = order.index(r["subtask"]) + 1
-    return sig
-
-
-def _record(
-    rec: rr.RecordingStream,
-    trial_id: str,
-    task: str,
-    path: Path,
-    joints: list[str],
-    speed_joints: list[str],
-    spans: dict[str, pd.DataFrame],
-    cfg: sg.SegmentSettings,
-) -> None:
-    t, q = _read_trial(path, joints)
-    log_scalars_over_time(rec, f"trials/{trial_id}/joints", t, np.degrees(q), joints)
-    idx = [joints.index(j) for j in speed_joints]
-    speed = sg.joint_speed(q[:, idx], float(np.median(np.diff(t))), cfg.smooth_window_s)
-    log_scalars_over_time(rec, f"trials/{trial_id}/speed", t, np.degrees(speed), ["speed"])
-    order = [s.id for s in TASKS[task].subtasks]
-    for method, df in spans.items():
-        log_scalars_over_time(
-            rec, f"trials/{trial_id}/subtask", t, _subtask_signal(t, df, order), [method]
-        )
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline segment", description=__doc__)
     parser.add_argument("--params", default="params.yaml")
@@ -254,9 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     for df, name in ((chosen, "boundaries.parquet"), (all_methods, "all_methods.parquet")):
         if len(df):
             check_table(df, SEGMENTS, str(paths["segments"] / name), extra=[], finite=True)
-    paths["segments"].mkdir(parents=True, exist_ok=True)
-    chosen.to_parquet(paths["segments"] / "boundaries.parquet", index=False)
-    all_methods.to_parquet(paths["segments"] / "all_methods.parquet", index=False)
+    with atomic_dir(paths["segments"]) as out:
+        chosen.to_parquet(out / "boundaries.parquet", index=False)
+        all_methods.to_parquet(out / "all_methods.parquet", index=False)
 
     metrics: dict[str, Any] = {
         "n_trials": len(episodes),
@@ -265,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         "method_used": chosen.groupby("method")["trial_id"].nunique().to_dict(),
         "agreement_events_vs_kinematic": _agreement(all_methods),
     }
-    truth_path = paths["raw"] / "truth" / "boundaries.parquet"
+    truth_path = paths["recordings"] / "truth" / "boundaries.parquet"
     if truth_path.exists():
         truth = pd.read_parquet(truth_path)
         check_table(truth, TRUTH, str(truth_path))
@@ -293,38 +241,19 @@ def main(argv: list[str] | None = None) -> int:
         sample = [
             tid for _, g in episodes.groupby("task", sort=True) for tid in g["trial_id"].head(n)
         ]
-        rec = open_recording(
-            STAGE,
-            params.seed,
-            _blueprint(sample),
-            rrd_dir=paths["reports"] / "rerun",
-            application_id=params.rerun.application_id,
+        task_of = dict(zip(episodes["trial_id"], episodes["task"], strict=True))
+        unreadable = {res["trial_id"] for res in results if "read" in res["failures"]}
+        record(
+            params,
+            sample,
+            lambda tid: _read_trial(paths["interim"] / "data" / f"{tid}.parquet", joints),
+            task_of,
+            all_methods,
+            truth,
+            unreadable,
+            failures,
+            joints,
+            cfg,
+            paths["reports"] / "rerun",
         )
-        handler = attach_warnings(rec)
-        try:
-            task_of = dict(zip(episodes["trial_id"], episodes["task"], strict=True))
-            unreadable = {res["trial_id"] for res in results if "read" in res["failures"]}
-            for tid in (t for t in sample if t not in unreadable):
-                spans = {
-                    m: df for m, df in all_methods[all_methods["trial_id"] == tid].groupby("method")
-                }
-                if truth is not None:
-                    spans["truth"] = truth[truth["trial_id"] == tid]
-                _record(
-                    rec,
-                    tid,
-                    task_of[tid],
-                    paths["interim"] / "data" / f"{tid}.parquet",
-                    joints,
-                    p.speed_joints,
-                    spans,
-                    cfg,
-                )
-            for msg in failures.values():
-                rec.log(
-                    "logs", rr.TextLog(f"segmentation failed: {msg}", level=rr.TextLogLevel.WARN)
-                )
-        finally:
-            logging.getLogger().removeHandler(handler)
-            close_recording(rec)
     return 0

@@ -96,7 +96,7 @@ def test_simulate_and_ingest_on_a_dask_cluster_match_the_local_run(tmp_path, clu
     finally:
         client.close()
     a, b = _tree(local / "data"), _tree(dask / "data")
-    assert len(a) > 15 and any(k.startswith("raw/nesm/") for k in a)
+    assert len(a) > 15 and any(k.startswith("sim/nesm/") for k in a)
     assert any(k.startswith("interim/data/") for k in a)
     assert sorted(a) == sorted(b)
     different = [k for k in a if a[k] != b[k]]

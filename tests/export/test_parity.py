@@ -16,7 +16,7 @@ from tests.helpers.artifact import (
     REST,
     StandInPlanner,
     build_small_artifact,
-    make_envelope,
+    safe_planner,
     training_contexts,
 )
 from tests.helpers.controller import BUILD
@@ -33,7 +33,7 @@ def artifact_dir() -> Path:
 
 @pytest.fixture(scope="module")
 def safe() -> envelope.SafePlanner:
-    return envelope.SafePlanner(StandInPlanner(), make_envelope()).eval()
+    return safe_planner()
 
 
 def _batches(chunk: int) -> tuple[list[freeze.ChainedBatch], int]:
@@ -58,17 +58,17 @@ def test_chained_reference_builds_the_requests_of_chained_requests(safe) -> None
     ctx[0, 0] += 1.0  # one position far outside the workspace: refused, its chain goes on
     rest = np.tile(REST, (len(ARMS), 1))
     expected = freeze.chained_requests(safe.planner, ids, ctx, ARMS, rest, chunk=10)
-    got: list[list[torch.Tensor]] = [[], [], [], []]
+    got: list[list[torch.Tensor]] = [[], [], [], [], []]
     refused = 0
     with torch.no_grad():
         for batch in freeze.chained_batches(ids, ctx, ARMS, rest, chunk=10):
             for request, ref in freeze.chained_reference(safe, batch):
-                for k in range(4):
+                for k in range(5):
                     got[k].append(request[k])
                 refused += int((ref[3] != 0).sum())
                 assert torch.equal(ref[0][ref[3] == 0], safe(*request)[0][ref[3] == 0])
     assert refused >= len(ids) * len(ARMS)  # the far position, every arm, every subtask
-    for k in range(4):
+    for k in range(5):  # index, context, arm_lengths, q_start, qd_start (0: chained at rest)
         torch.testing.assert_close(torch.cat(got[k]), expected[k], rtol=0, atol=1e-12)
 
 
@@ -98,10 +98,42 @@ def test_pt2_alone_answers_every_request(artifact_dir: Path, safe) -> None:
 
 
 def test_chained_parity_detects_a_different_planner(artifact_dir: Path) -> None:
-    other = envelope.SafePlanner(StandInPlanner(seed=7), make_envelope()).eval()
+    other = safe_planner(StandInPlanner(seed=7))
     batches, _ = _batches(chunk=8)
     checked = freeze.chained_parity(
         other, batches[:2], artifact_dir / artifact.PT2_FILE, artifact_dir / artifact.AOTI_FILE,
         jobs=1, pt2_sample_every=1)
     assert checked.result.max_abs_q_rad > 1e-6
     assert checked.pt2 is not None and checked.pt2.max_abs_q_rad > 1e-6
+
+
+def test_maps_parity_in_the_parity_pass_is_maps_parity_on_the_chained_requests(
+    artifact_dir: Path, safe
+) -> None:
+    """The export stage folds `maps_parity` (the artifact's planner against the float64 one) into
+    the parity pass: the same figures as `maps_parity` on all the chained requests at once."""
+    other = safe_planner(StandInPlanner(seed=7))  # differs: the figures are not all zero
+    batches, n_rows = _batches(chunk=8)
+    checked = freeze.chained_parity(
+        safe, batches, artifact_dir / artifact.PT2_FILE, jobs=2, float64=other)
+    assert checked.maps is not None
+    parts = []
+    ctxs = training_contexts()
+    for task in TASKS.values():
+        ids = [SUBTASK_IDS.index(s.id) for s in task.subtasks]
+        ctx = np.pad(ctxs[ids[0]][:7], ((0, 0), (0, 6 - ctxs[ids[0]].shape[1])))
+        ctx[::3, 0] += 0.5
+        parts.append(freeze.chained_requests(safe.planner, ids, ctx, ARMS,
+                                             np.tile(REST, (len(ARMS), 1)), chunk=8))
+    requests = tuple(torch.cat([p[k] for p in parts]) for k in range(5))
+    assert len(requests[0]) == n_rows
+    expected = freeze.maps_parity(safe, other, requests, chunk=8)
+    got = checked.maps.as_dict()
+    assert got["n_compared"] == expected["n_compared"]
+    assert got["n_status_differ"] == expected["n_status_differ"]
+    assert got["max_abs_q_rad"] == pytest.approx(expected["max_abs_q_rad"], rel=0, abs=1e-12)
+    assert got["max_abs_qd_rad_s"] == pytest.approx(expected["max_abs_qd_rad_s"], rel=0,
+                                                    abs=1e-12)
+    same = freeze.chained_parity(safe, batches[:2], artifact_dir / artifact.PT2_FILE,
+                                 float64=safe)
+    assert same.maps is not None and same.maps.max_abs_q_rad == 0.0 and same.maps.n_compared > 0

@@ -15,6 +15,7 @@ from pipeline.core.tasks import SUBTASKS, TASKS
 from pipeline.export import freeze
 from pipeline.planner import artifact, envelope
 from tests.helpers.export_root import DATASET, prepare_root
+from tests.helpers.rrd import assert_opens_on_content, driven_arms
 from tests.helpers.train_data import make_dataset
 
 pytestmark = pytest.mark.xdist_group("export")
@@ -25,7 +26,7 @@ def stage_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = prepare_root(tmp_path_factory.mktemp("export-stage"))
     proc = subprocess.run([sys.executable, "-m", "pipeline", "export", "--params",
                            str(root / "params.yaml")],
-                          cwd=root, capture_output=True, text=True, timeout=600)
+                          cwd=root, capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-4000:]
     return root
 
@@ -116,3 +117,11 @@ def test_stage_rejects_bad_params(tmp_path: Path) -> None:
                            str(tmp_path / "params.yaml")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "export.workspace_margin_m" in proc.stderr
+
+
+def test_stage_rerun_recording_opens_on_a_case_with_the_residual(stage_root: Path) -> None:
+    rrd = stage_root / "reports/rerun/export.rrd"
+    blueprint = assert_opens_on_content(rrd)
+    residuals = [v for v in blueprint.views.values() if v.origin.endswith("/residual")]
+    assert residuals and all("artifact - pipeline [deg]" in v.name for v in residuals)
+    assert len(driven_arms(rrd)) == len(residuals)

@@ -17,6 +17,7 @@ from pipeline.fit import stage as fit_stage
 from pipeline.segment import stage as segment_stage
 from tests.helpers.params import write_params
 from tests.helpers.repo import VENV_BIN
+from tests.helpers.rrd import assert_opens_on_content
 from tests.helpers.segment_data import write_interim
 
 BASIS_COLUMNS = ["subtask", "joint", "n_kernels", "centres", "widths", "alpha_x", "alpha_q",
@@ -36,7 +37,8 @@ def fitted(tmp_path_factory) -> Path:
     trial = pd.read_parquet(path)
     trial["gap"] = trial["t"].between(span["t_start"] + 0.3, span["t_start"] + 0.5)
     trial.to_parquet(path, index=False)
-    folders = {k: root / k for k in ("raw", "interim", "segments", "fit", "reports")}
+    folders = {k: root / k for k in ("interim", "segments", "fit", "reports")}
+    folders["recordings"] = root / "raw"  # the synthetic truth lives there
     params = write_params(root / "params.yaml", paths=folders, segment={"n_jobs": 1},
                           fit={"n_jobs": 1, "sweep_kernels": [5, 20]})
     assert segment_stage.main(["--params", str(params)]) == 0
@@ -114,3 +116,11 @@ def test_malformed_fit_params_fail_before_work(tmp_path):
     params = write_params(tmp_path / "params.yaml", fit={"critical_kinds": ["inflections"]})
     with pytest.raises(ParamsError, match=r"fit\.critical_kinds"):
         fit_stage.main(["--params", str(params)])
+
+
+def test_recording_opens_on_content_and_logs_the_skipped_demonstration(fitted):
+    from pipeline.core import viewcheck
+
+    rrd = fitted / "reports" / "rerun" / "fit.rrd"
+    assert_opens_on_content(rrd)
+    assert viewcheck.read_entities(rrd)["/logs"].rows["time"] == 1  # the gap, not "no warnings"

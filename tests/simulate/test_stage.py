@@ -1,4 +1,4 @@
-"""The `simulate` stage on a small profile: data/raw per contracts.md, read back with rosbags'
+"""The `simulate` stage on a small profile: data/sim per contracts.md, read back with rosbags'
 AnyReader and mcap, deterministic to the byte, and a Rerun recording that verifies."""
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.simulate import stage as simulate
+from tests.helpers.rrd import assert_opens_on_content, driven_arms
 
 ROOT = Path(__file__).resolve().parents[2]
 RERUN = Path(sys.executable).parent / "rerun"
@@ -38,7 +39,7 @@ def _run(tmp: Path) -> tuple[Path, Path]:
     params = _small_params(tmp / "params.yaml")
     out, reports = tmp / "raw", tmp / "reports"
     raw = yaml.safe_load(params.read_text())
-    raw["paths"].update({"raw": str(out), "reports": str(reports)})
+    raw["paths"].update({"sim": str(out), "recordings": str(out), "reports": str(reports)})
     params.write_text(yaml.safe_dump(raw, sort_keys=False))
     rc = simulate.main(["--params", str(params)])
     assert rc == 0
@@ -194,9 +195,19 @@ def test_rerun_recording_verifies(run_twice) -> None:
 def test_malformed_params_fail_before_work(tmp_path: Path) -> None:
     raw = yaml.safe_load((ROOT / "params.yaml").read_text())
     raw["sim"]["nesm"]["rate_hz"] = -5
-    raw["paths"].update({"raw": str(tmp_path / "raw"), "reports": str(tmp_path / "reports")})
+    raw["paths"].update({"sim": str(tmp_path / "raw"), "recordings": str(tmp_path / "raw"),
+                         "reports": str(tmp_path / "reports")})
     bad = tmp_path / "params.yaml"
     bad.write_text(yaml.safe_dump(raw))
     with pytest.raises(ValueError, match=r"sim\.nesm\.rate_hz"):
         simulate.main(["--params", str(bad)])
     assert not (tmp_path / "raw").exists()
+
+
+def test_rerun_recording_opens_on_each_trial_with_its_urdf_arm(run_twice) -> None:
+    _, _, reports = run_twice
+    rrd = reports / "rerun" / "simulate.rrd"
+    blueprint = assert_opens_on_content(rrd)
+    trials = {v.name.split(":")[0] for v in blueprint.views.values() if v.kind == "3D"}
+    assert len(trials) == 3  # one trial per task (rerun.sample_trials_per_task = 1)
+    assert driven_arms(rrd) == sorted(f"/trials/{t}/scene/arm" for t in trials)
