@@ -190,8 +190,8 @@ segment:                     # subtask segmentation (pipeline/segment)
   on_fraction: 0.1           # hysteresis: motion on above this fraction of the trial's peak speed
   off_fraction: 0.04         # ... off below this fraction (or noise_factor x the still noise)
   noise_factor: 5.0
-  edge_lo: 0.1               # band of each edge (fractions of the motion's peak) fitted for onset/offset
-  edge_hi: 0.4
+  edge_lo: 0.05              # band of each edge (fractions of the motion's peak) fitted for onset/offset;
+  edge_hi: 0.25              # 0.1-0.4 missed fast rest-to-grasp onsets by 150 ms (p95 118 ms; 18 ms at 0.05-0.25, 11.5 -> 17.9 ms on the former demonstrator)
   min_peak_fraction: 0.15    # motions with a lower peak are blips
   min_dwell_s: 0.08          # shorter pauses join two motions
   min_motion_s: 0.25         # shorter motions are noise bursts
@@ -242,6 +242,7 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
 
 planner:                     # the runtime planner (pipeline/planner), used by train, evaluate, export
   rate_hz: 1000.0            # controller grid of the runtime planner
+  settle_fraction: 0.3       # after t = tau the plan goes on 0.3 tau, forcing off: it ends at rest
   adaptation:                # anthropometry adaptation (Figure 5)
     loops: 2
     mode: output             # output: Q += J+ e (default) | input: P_in += e (paper figure)
