@@ -38,7 +38,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/simulate
-    params: [seed, subject, limits, sim, protocol, rerun, paths]
+    params: [seed, subject, limits, sim, protocol, rerun, compute, paths]
     outs:
       - ${paths.sim}
       - ${paths.reports}/rerun/simulate.rrd
@@ -55,7 +55,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/ingest
-    params: [seed, limits, ingest, rerun, paths]
+    params: [seed, limits, ingest, rerun, compute, paths]
     outs:
       - ${paths.interim}
       - ${paths.reports}/rerun/ingest.rrd
@@ -75,7 +75,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/segment
-    params: [seed, segment, rerun, paths]
+    params: [seed, segment, rerun, compute, paths]
     outs:
       - ${paths.segments}
       - ${paths.reports}/rerun/segment.rrd
@@ -93,7 +93,7 @@ stages:
       - pipeline/cli.py
       - pipeline/core
       - pipeline/fit
-    params: [seed, fit, rerun, paths]
+    params: [seed, fit, rerun, compute, paths]
     outs:
       - ${paths.fit}
       - ${paths.reports}/rerun/fit.rrd

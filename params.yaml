@@ -96,6 +96,7 @@ sim:                         # simulated volunteer + rig (pipeline/simulate)
     accel_noise_m_s2: 0.05
 protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base frame, metres
   repetitions: 5
+  subjects: 1                # demonstrating volunteers (all with `subject`'s arms; docs/scale.md)
   positions_per_task: null   # small profile: keep this many positions per task
   tasks: [drink, pour, shap]
   table_z_m: -0.32
@@ -325,8 +326,18 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   maps_dtype: float32        # rollout maps stored as float32 (float64 arithmetic)
   parity_tolerance_rad: 1.0e-5            # float32 maps vs the float64 planner: 1/38 of an encoder count (2^14 / rev)
   parity_velocity_tolerance_rad_s: 1.0e-4   # measured 6.3e-6 rad / 1.9e-5 rad/s with the time scale (was 1.5e-7)
-  parity_chunk: 128          # rows per call (the planner gathers per-row rollout maps)
+  parity_chunk: 128          # rows per reference call (the planner gathers per-row rollout maps)
+  parity_jobs: 2             # reference threads, each feeding its own fresh child process
+  parity_pt2_every: 8        # AOTI package on every request; the .pt2 on every 8th batch too
   rerun_positions_per_task: 2
+
+compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)
+  backend: local             # local: joblib processes, each stage's n_jobs | dask: a dask.distributed cluster
+  scheduler_address: null    # dask: tcp://host:8786 of a running scheduler; null: a LocalCluster here
+  connect_timeout_s: 20.0    # dask: give up connecting to scheduler_address after this
+  n_workers: 2               # LocalCluster: worker processes (bound to 127.0.0.1)
+  threads_per_worker: 1
+  dashboard: false           # LocalCluster: serve its dashboard on 127.0.0.1 (a free port)
 
 rerun:
   enabled: true

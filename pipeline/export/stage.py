@@ -238,27 +238,11 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
     torch.export.save(program, out_dir / artifact.PT2_FILE)
     timing["torch_export_s"] = time.perf_counter() - t1
 
-    # Parity: every evaluation position x GCA subject, chained like `evaluate`, in a fresh
-    # process that can import torch but not this project.
-    parts = []
-    for task_id, task in TASKS.items():
-        ids = [s.id for s in task.subtasks if s.id in subtasks]
-        ctx = task_contexts(inputs["eval_positions"], task_id)
-        if not ids or len(ctx) == 0:
-            continue
-        parts.append(
-            freeze.chained_requests(
-                planner,
-                [subtasks.index(s) for s in ids],
-                ctx,
-                gca_arms,
-                rest_postures(rest_q, gca_arms),
-            )
-        )
-    requests = tuple(torch.cat([p[k] for p in parts]) for k in range(5))
     manifest = build_manifest(root, paths, params, planner, env, inputs, subtasks)
-    manifest["example_request"] = example_request(safe, requests, subtasks.index("1-1")
-                                                  if "1-1" in subtasks else 0)
+    example_subtask = subtasks.index("1-1") if "1-1" in subtasks else 0
+    manifest["example_request"] = example_request(
+        safe, _example_requests(planner, subtasks, inputs, gca_arms, rest_q, example_subtask),
+        example_subtask)
     if ep.aoti:
         t2 = time.perf_counter()
         freeze.compile_aoti(
@@ -282,20 +266,49 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
     frozen = artifact.load_planner(out_dir)  # the checked loader, as a controller would
     log.info("artifact written and verified: %s", ", ".join(manifest["files"]))
 
+    # Parity: every evaluation position x GCA subject, chained like `evaluate`, in fresh
+    # processes that can import torch but not this project: the AOTI package (the controller's
+    # compiled program) on every request, the .pt2 on every parity_pt2_every-th batch too (on
+    # every request when there is no AOTI package); the reference computed once, here. The same
+    # pass compares the artifact's planner (maps stored as export.maps_dtype) with the float64
+    # one on every request (`freeze.maps_parity`'s figures).
     t3 = time.perf_counter()
-    parity = freeze.parity_fresh_process(
-        out_dir / artifact.PT2_FILE, safe, requests, ep.parity_chunk, progress=_chunk_progress
+    batches = []
+    for task_id, task in TASKS.items():
+        ids = [s.id for s in task.subtasks if s.id in subtasks]
+        ctx = task_contexts(inputs["eval_positions"], task_id)
+        if not ids or len(ctx) == 0:
+            continue
+        batches += freeze.chained_batches(
+            [subtasks.index(s) for s in ids], ctx, gca_arms, rest_postures(rest_q, gca_arms),
+            ep.parity_chunk,
+        )
+    checked = freeze.chained_parity(
+        safe, batches, out_dir / artifact.PT2_FILE,
+        out_dir / artifact.AOTI_FILE if ep.aoti else None,
+        jobs=ep.parity_jobs, pt2_sample_every=ep.parity_pt2_every, progress=_ticks_progress,
+        float64=safe64,
     )
+    parity = checked.result
     timing["parity_s"] = time.perf_counter() - t3
     log.info(
-        "parity on %d requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, %d refused",
+        "parity of %s on %d requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, %d refused",
+        checked.artifact,
         parity.n_rows,
         parity.max_abs_q_rad,
         parity.max_abs_qd_rad_s,
         parity.n_refused,
     )
-    maps_parity = freeze.maps_parity(safe, safe64, requests, ep.parity_chunk)
-    timing["maps_parity_s"] = time.perf_counter() - t3 - timing["parity_s"]
+    if checked.pt2 is not None:
+        log.info(
+            "parity of %s on %d of them: max |dq| %.3g rad, max |dqd| %.3g rad/s",
+            artifact.PT2_FILE,
+            checked.pt2.n_rows,
+            checked.pt2.max_abs_q_rad,
+            checked.pt2.max_abs_qd_rad_s,
+        )
+    assert checked.maps is not None
+    maps_parity = checked.maps.as_dict()
     log.info(
         "%s maps vs float64 on %d accepted requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, "
         "%d status differences",
@@ -337,10 +350,21 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             "refusals": parity.refusals,
             "n_status_mismatch": parity.n_valid_mismatch,
             "project_importable_in_child": parity.project_importable_in_child,
+            "artifact": checked.artifact,
+            "pt2_sample": None if checked.pt2 is None else {
+                "every_nth_batch": ep.parity_pt2_every,
+                "n_requests": checked.pt2.n_rows,
+                "max_abs_q_rad": checked.pt2.max_abs_q_rad,
+                "max_abs_qd_rad_s": checked.pt2.max_abs_qd_rad_s,
+                "n_status_mismatch": checked.pt2.n_valid_mismatch,
+            },
             "passed": bool(
-                parity.max_abs_q_rad <= ep.parity_tolerance_rad
-                and parity.n_valid_mismatch == 0
-                and not parity.project_importable_in_child
+                all(
+                    r.max_abs_q_rad <= ep.parity_tolerance_rad
+                    and r.n_valid_mismatch == 0
+                    and not r.project_importable_in_child
+                    for r in (parity, checked.pt2) if r is not None
+                )
             ),
         },
         "files": manifest["files"],
@@ -365,20 +389,45 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             f"rad/s (tolerances {ep.parity_tolerance_rad}, "
             f"{ep.parity_velocity_tolerance_rad_s})")
     if not report["parity"]["passed"]:
+        worst = [(checked.artifact, parity)]
+        if checked.pt2 is not None:
+            worst.append((artifact.PT2_FILE, checked.pt2))
         raise ExportParityError(
-            f"data/planner/{artifact.PT2_FILE}: parity failed: max |dq| "
-            f"{parity.max_abs_q_rad:.3g} rad (tolerance {ep.parity_tolerance_rad}), "
-            f"{parity.n_valid_mismatch} status/n_valid mismatches, project importable in the "
-            f"child: {parity.project_importable_in_child}"
+            "; ".join(
+                f"data/planner/{name}: parity failed: max |dq| {r.max_abs_q_rad:.3g} rad "
+                f"(tolerance {ep.parity_tolerance_rad}), {r.n_valid_mismatch} status/n_valid "
+                f"mismatches, project importable in the child: {r.project_importable_in_child}"
+                for name, r in worst
+            )
         )
     return report
 
 
-def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...], subtask: int,
+def _example_requests(planner, subtasks: list[str], inputs: dict, gca_arms: np.ndarray,
+                      rest_q: np.ndarray, subtask: int, scan: int = 256
+                      ) -> tuple[torch.Tensor, ...] | None:
+    """The chained evaluation requests `example_request` scans for `subtask`: those of its task
+    on only as many evaluation positions as its first `scan` rows need (each row's chain depends
+    on its own position and arm, and the first chunk of `freeze.chained_requests` is the same
+    one as on all positions), so the manifest's example is the one all requests give, without
+    planning them all before the parity pass does."""
+    task_id = SUBTASKS[subtasks[subtask]].task
+    ids = [s.id for s in TASKS[task_id].subtasks if s.id in subtasks]
+    ctx = task_contexts(inputs["eval_positions"], task_id)
+    if len(ctx) == 0 or len(gca_arms) == 0:
+        return None
+    n_pos = -(-scan // len(gca_arms))
+    return freeze.chained_requests(planner, [subtasks.index(s) for s in ids], ctx[:n_pos],
+                                   gca_arms, rest_postures(rest_q, gca_arms))
+
+
+def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...] | None, subtask: int,
                     scan: int = 256) -> dict[str, Any] | None:
     """The first of the evaluation requests of `subtask` the envelope accepts, as the manifest's
     ``example_request`` (the integration guide's examples plan it); None if none of the first
     `scan` is accepted."""
+    if requests is None:
+        return None
     rows = torch.nonzero(requests[0] == subtask).flatten()[:scan]
     if len(rows) == 0:
         return None
@@ -389,8 +438,8 @@ def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...], subta
     return artifact.example_request(part, int(ok[0])) if len(ok) else None
 
 
-def _chunk_progress(items, desc):
-    return progress(items, desc=f"{STAGE} {desc}", total=len(items))
+def _ticks_progress(items, desc, total):
+    return progress(items, desc=f"{STAGE} {desc}", total=total)
 
 
 def build_manifest(

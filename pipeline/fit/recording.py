@@ -11,6 +11,7 @@ that placed them. Under the tabs, the stage's warnings or an entry saying there 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,15 +55,15 @@ def blueprint(trials: list[str], subtasks: list[str]) -> rrb.Blueprint:
     return viz.blueprint(root)
 
 
-def _record_kernels(rec: rr.RecordingStream, sub: str, fit: dmp.SubtaskFit) -> None:
+def _record_kernels(rec: rr.RecordingStream, sub: str, model: dmp.SubtaskModel) -> None:
     x = np.linspace(0.0, 1.0, 400)
     for j, jn in enumerate(JOINTS):
-        psi = dmp.kernels(x, fit.basis.centres[j], fit.basis.widths[j])  # (T, N)
+        psi = dmp.kernels(x, model.basis.centres[j], model.basis.widths[j])  # (T, N)
         # Phase on the horizontal axis, activation x100 so the plot is not a flat line.
         strips = [np.stack([100 * x, -100 * psi[:, i]], axis=1) for i in range(psi.shape[1])]
         rec.log(f"kernels/{sub}/{jn}/psi",
                 rr.LineStrips2D(strips, colors=[viz.STYLES["dmp"].color]), static=True)
-        cp_x = dmp.phase(fit.critical_points[j], fit.basis.constants.alpha_x)
+        cp_x = dmp.phase(model.critical_points[j], model.basis.constants.alpha_x)
         rec.log(
             f"kernels/{sub}/{jn}/critical_points",
             rr.Points2D(np.stack([100 * cp_x, np.zeros_like(cp_x)], axis=1), radii=1.0,
@@ -74,21 +75,22 @@ def _record_kernels(rec: rr.RecordingStream, sub: str, fit: dmp.SubtaskFit) -> N
 def _record_trial(
     rec: rr.RecordingStream,
     tid: str,
-    fits: dict[str, dmp.SubtaskFit],
+    results: dict[str, Any],
     items: dict[tuple[str, str], tuple[int, dict]],
     grid_samples: int,
+    demo_of: Callable[[dict[str, Any]], dmp.Demo],
 ) -> None:
     demo_pieces: list[tuple[np.ndarray, np.ndarray]] = []
     dmp_pieces: list[tuple[np.ndarray, np.ndarray]] = []
     points: list[list[tuple[float, float]]] = [[] for _ in JOINTS]
-    for sub, fit in fits.items():
+    for sub, res in results.items():
         if (tid, sub) not in items:
             continue
         i, it = items[(tid, sub)]
-        demo: dmp.Demo = it["demo"]
-        maps = dmp.linear_rollout_maps(fit.basis, np.linspace(0, 1, grid_samples), substeps=2)
+        demo = demo_of(it)
+        maps = dmp.model_maps(res.model, grid_samples)
         rec_q = dmp.reconstruct(
-            maps, demo.s, fit.q0[i], fit.g[i], fit.scale[i][:, None] * fit.weights[i]
+            maps, demo.s, res.q0[i], res.g[i], res.scale[i][:, None] * res.weights[i]
         )
         t = it["t_start"] + demo.s * demo.tau
         demo_pieces.append((t, np.degrees(np.asarray(demo.q).T)))
@@ -118,23 +120,30 @@ def record(
     params: Any,
     sample: list[str],
     subtasks: list[str],
-    fits: dict[str, dmp.SubtaskFit],
+    results: dict[str, Any],
     by_sub: dict[str, list[dict[str, Any]]],
     skipped: list[dict[str, Any]],
     rrd_dir: Path,
+    demo_of: Callable[[dict[str, Any]], dmp.Demo],
 ) -> None:
-    """Record the kernel bases and the sampled trials' fits into ``<rrd_dir>/fit.rrd``."""
+    """Record the kernel bases and the sampled trials' fits into ``<rrd_dir>/fit.rrd``.
+
+    `results`: per subtask the stage's fit (``model``: basis, critical points; ``q0``, ``g``,
+    ``scale``, ``weights`` per demonstration, in the order of `by_sub`). The stage streams its
+    demonstrations and keeps none, so `demo_of(item)` gives a sampled item's demonstration
+    again (cut and smoothed from its trial table as the fit did).
+    """
     rec = viz.open_recording(STAGE, params.seed, blueprint(sample, subtasks), rrd_dir=rrd_dir,
                              application_id=params.rerun.application_id)
     handler = viz.attach_warnings(rec)
     try:
         for sub in subtasks:
-            _record_kernels(rec, sub, fits[sub])
+            _record_kernels(rec, sub, results[sub].model)
         index = {
             (it["trial_id"], sub): (i, it) for sub in subtasks for i, it in enumerate(by_sub[sub])
         }
         for tid in sample:
-            _record_trial(rec, tid, fits, index, params.fit.grid_samples)
+            _record_trial(rec, tid, results, index, params.fit.grid_samples, demo_of)
         for it in skipped:
             viz.log_text(rec, "logs", f"{it['trial_id']} {it['subtask']}: skipped, the subtask "
                          "spans a data gap (ingest.max_gap_s)", rr.TextLogLevel.WARN)

@@ -17,6 +17,7 @@ plausibility`) is quarantined with its reason; when the quarantined share exceed
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import time
@@ -32,9 +33,11 @@ from joblib import Parallel, delayed
 from pipeline.core import kinematics as kin
 from pipeline.core import schema
 from pipeline.core.atomic import atomic_dir, atomic_write_text
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.readonly import assert_unchanged, inventory, read_only
+from pipeline.core.stream import ParquetStream, iter_groups
 from pipeline.core.tasks import TASKS
 from pipeline.ingest import recording
 from pipeline.ingest.errors import IngestError, ManifestError
@@ -53,7 +56,7 @@ from pipeline.ingest.trial import assemble_trial, clock_error_s, wps_rmse
 
 STAGE = "ingest"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "limits", "ingest", "rerun", "paths")
+PARAMS = ("seed", "limits", "ingest", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 FEATURES = [c for c in schema.TRIAL if c != "gap"]
@@ -81,18 +84,45 @@ def unmatched_reasons(check: ManifestCheck) -> list[QuarantineReason]:
 
 
 def load_truth(raw: Path) -> dict[str, Any] | None:
-    """Simulated ground truth (`<paths.recordings>/truth/`), or None for real recordings."""
+    """Simulated ground truth (`<paths.recordings>/truth/`), or None for real recordings.
+
+    The per-trial clock truth is read whole (a row per trial); the joint truth (a row per
+    sample) is not: ``"joints"`` is a `TruthJoints` that streams it in file order.
+    """
     truth_dir = raw / "truth"
     if not (truth_dir / "joints.parquet").is_file():
         return None
-    joints = pd.read_parquet(truth_dir / "joints.parquet", columns=["trial_id", "t", "wPS"])
     clock = pd.read_parquet(truth_dir / "clock.parquet").set_index("trial_id")
-    return {
-        "joints": {
-            k: (g["t"].to_numpy(), g["wPS"].to_numpy()) for k, g in joints.groupby("trial_id")
-        },
-        "clock": clock,
-    }
+    return {"joints": TruthJoints(truth_dir / "joints.parquet"), "clock": clock}
+
+
+class TruthJoints:
+    """The true wPS (t, wPS) of each trial, read from ``truth/joints.parquet`` one trial at a
+    time in file order (simulate writes it in manifest order, so this holds one trial).
+
+    `take(tid)` returns that trial's arrays, or None when the file has none; trials passed over
+    on the way are kept until asked for (a file in another order costs memory, never results).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._groups = iter_groups(path, "trial_id", ["t", "wPS"])
+        self._waiting: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._done = False
+
+    def take(self, tid: str) -> tuple[np.ndarray, np.ndarray] | None:
+        while tid not in self._waiting and not self._done:
+            try:
+                key, rows = next(self._groups)
+            except StopIteration:
+                self._done = True
+                break
+            arrays = (rows["t"].to_numpy(), rows["wPS"].to_numpy())
+            if key in self._waiting:  # a trial in two runs of rows: join them
+                prev = self._waiting[key]
+                arrays = (np.concatenate([prev[0], arrays[0]]),
+                          np.concatenate([prev[1], arrays[1]]))
+            self._waiting[key] = arrays
+        return self._waiting.pop(tid, None)
 
 
 # ------------------------------------------------------------------------------- worker
@@ -121,11 +151,20 @@ def process_trial(
     truth: dict[str, Any] | None,
     record: bool,
     limits: PlausibilityLimits,
+    root: Path | None = None,
 ) -> dict[str, Any]:
     """Read, check, align and write one trial; return its summary (or its quarantine reason).
 
     Runs in a joblib worker: the recordings folder `raw` is guarded read-only here too.
+    `root`: the stage's working directory when `raw` and `data_dir` are relative to it (a worker
+    elsewhere, e.g. on a Dask cluster, opens ``root / raw``); reasons name files under `raw` as
+    the stage does.
     """
+    if root is not None:
+        out = process_trial(row, root / raw, root / data_dir, cfg, truth, record, limits)
+        if "quarantine" in out:
+            out["quarantine"] = _renamed(out["quarantine"], root / raw, raw)
+        return out
     tid = row["trial_id"]
     target = data_dir / f"{tid}.parquet"
     if not SAFE_ID.fullmatch(str(tid)) or target.parent != data_dir:
@@ -206,6 +245,15 @@ def process_trial(
             "truth": truth["joints"].get(tid) if truth else None,
         }
     return out
+
+
+def _renamed(reason: QuarantineReason, seen_as: Path, name: Path) -> QuarantineReason:
+    """`reason` with the folder `seen_as` (a worker's absolute path) named `name` again."""
+    old, new = f"{seen_as}/", f"{name}/"
+    if old == new:
+        return reason
+    return dataclasses.replace(
+        reason, file=reason.file.replace(old, new), reason=reason.reason.replace(old, new))
 
 
 # --------------------------------------------------------------------------------- main
@@ -291,47 +339,48 @@ def _ingest(params, raw: Path, out: Path, manifest: pd.DataFrame,
         record.append(seen[task] < n_rec)
         seen[task] += 1
     rows = manifest.to_dict("records")
+    root = worker_path(".")
     jobs = (
         delayed(process_trial)(
-            row, raw, out / "data", cfg, _truth_for(truth, row["trial_id"]), rec_it, limits
+            row, raw, out / "data", cfg, _truth_for(truth, row["trial_id"]), rec_it, limits, root
         )
         for row, rec_it in zip(rows, record, strict=True)
     )
-    runner = Parallel(n_jobs=cfg.n_jobs, return_as="generator", batch_size=2)
-    episodes, events, stats, samples = [], [], {}, {}
+    episodes, stats, samples = [], {}, {}
     metrics_rows: list[dict[str, Any]] = []
-    for res in progress(runner(jobs), desc=STAGE, total=len(rows)):
-        if "quarantine" in res:
-            reasons.append(res["quarantine"])
-            log.warning("quarantined %s: %s", res["trial_id"], res["quarantine"].reason)
-            continue
-        episodes.append(res["episode"])
-        events.append(res["events"])
-        for col, (n, s, ss, lo, hi) in res["stats"].items():
-            acc = stats.setdefault(col, [0.0, 0.0, 0.0, np.inf, -np.inf])
-            acc[0] += n
-            acc[1] += s
-            acc[2] += ss
-            acc[3] = min(acc[3], lo)
-            acc[4] = max(acc[4], hi)
-        if "record" in res:
-            samples[res["trial_id"]] = res.pop("record")
-        metrics_rows.append(
-            {k: v for k, v in res.items() if k not in ("episode", "events", "stats")}
-        )
+    # Streamed: each trial's events go to the file as the trial comes back (in trial order).
+    events = ParquetStream(out / "meta/events.parquet", compression="snappy",
+                           empty=pd.DataFrame({"trial_id": [], "t": [], "event": []}))
+    with parallel_backend(params.compute, cfg.n_jobs) as engine, events:
+        log.info("per-trial work on %s", engine)
+        runner = Parallel(return_as="generator", batch_size=2)
+        for res in progress(runner(jobs), desc=STAGE, total=len(rows)):
+            if "quarantine" in res:
+                reasons.append(res["quarantine"])
+                log.warning("quarantined %s: %s", res["trial_id"], res["quarantine"].reason)
+                continue
+            episodes.append(res["episode"])
+            if len(res["events"]):
+                events.write(res["events"])
+            for col, (n, s, ss, lo, hi) in res["stats"].items():
+                acc = stats.setdefault(col, [0.0, 0.0, 0.0, np.inf, -np.inf])
+                acc[0] += n
+                acc[1] += s
+                acc[2] += ss
+                acc[3] = min(acc[3], lo)
+                acc[4] = max(acc[4], hi)
+            if "record" in res:
+                samples[res["trial_id"]] = res.pop("record")
+            metrics_rows.append(
+                {k: v for k, v in res.items() if k not in ("episode", "events", "stats")}
+            )
     for r in reasons[: len(check.unmatched) + len(check.orphans)]:
         log.warning("quarantined %s: %s (%s)", r.trial_id, r.reason, r.file)
 
     episodes_df = pd.DataFrame(episodes)
     if len(episodes_df):
         schema.check_table(episodes_df, schema.EPISODES, "meta/episodes.parquet")
-    events_df = (
-        pd.concat(events, ignore_index=True)
-        if events
-        else pd.DataFrame({"trial_id": [], "t": [], "event": []})
-    )
     episodes_df.to_parquet(out / "meta/episodes.parquet", index=False)
-    events_df.to_parquet(out / "meta/events.parquet", index=False)
     feature_stats = {}
     for col, (n, s, ss, lo, hi) in stats.items():
         mean = s / n
@@ -443,6 +492,7 @@ def _truth_for(truth: dict[str, Any] | None, tid: str) -> dict[str, Any] | None:
     """Only this trial's truth goes to the worker (streaming: no dataset-sized arguments)."""
     if truth is None:
         return None
-    joints = {tid: truth["joints"][tid]} if tid in truth["joints"] else {}
+    wps = truth["joints"].take(tid)
+    joints = {tid: wps} if wps is not None else {}
     clock = truth["clock"].loc[[tid]] if tid in truth["clock"].index else truth["clock"].iloc[:0]
     return {"joints": joints, "clock": clock}

@@ -22,6 +22,7 @@ import pandas as pd
 from joblib import Parallel, delayed
 
 from pipeline.core.atomic import atomic_dir
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
@@ -34,7 +35,7 @@ from pipeline.segment.recording import record
 
 STAGE = "segment"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "segment", "rerun", "paths")
+PARAMS = ("seed", "segment", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 COLUMNS = ["trial_id", "task", "subtask", "t_start", "t_end", "method"]
@@ -168,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     empty = pd.DataFrame(columns=["trial_id", "t", "event"])
     log.info("segmenting %d trials (n_jobs=%d)", len(episodes), p.n_jobs)
 
-    data_dir = paths["interim"] / "data"
+    data_dir = worker_path(paths["interim"] / "data")
     jobs = (
         delayed(segment_trial)(
             r.trial_id,
@@ -180,11 +181,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         for r in episodes.itertuples()
     )
-    results = list(
-        progress(
-            Parallel(n_jobs=p.n_jobs, return_as="generator")(jobs), desc=STAGE, total=len(episodes)
-        )
-    )
+    with parallel_backend(params.compute, p.n_jobs) as engine:
+        log.info("per-trial work on %s", engine)
+        runner = Parallel(return_as="generator")
+        results = list(progress(runner(jobs), desc=STAGE, total=len(episodes)))
     rows = [row for res in results for row in res["rows"]]
     failures = {
         f"{res['trial_id']}:{m}": msg for res in results for m, msg in res["failures"].items()

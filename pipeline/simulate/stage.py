@@ -14,6 +14,7 @@ import argparse
 import json
 import logging
 from collections import Counter
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +23,11 @@ import pandas as pd
 from joblib import Parallel, delayed
 
 from pipeline.core.atomic import atomic_dir, atomic_write_text
+from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import Params, load_params, stage_sections
 from pipeline.core.readonly import read_only
+from pipeline.core.stream import ParquetStream
 from pipeline.simulate import scene as sc
 from pipeline.simulate.params import SECTIONS
 from pipeline.simulate.recording import record
@@ -38,9 +41,10 @@ from pipeline.simulate.writers import write_imu_mcap, write_nesm_log
 
 STAGE = "simulate"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "subject", "limits", "sim", "protocol", "rerun", "paths")
+PARAMS = ("seed", "subject", "limits", "sim", "protocol", "rerun", "compute", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
+TRUTH_TABLES = ("joints", "boundaries", "clock", "objects")  # <paths.sim>/truth/<table>.parquet
 MANIFEST_COLUMNS = [
     "trial_id",
     "subject_id",
@@ -54,51 +58,60 @@ MANIFEST_COLUMNS = [
 ]
 
 
+def subject_ids(subject_id: str, n: int) -> list[str]:
+    """Ids of `n` demonstrating volunteers: `subject_id`, then ``subject_id-02``, ... ."""
+    return [subject_id] + [f"{subject_id}-{k:02d}" for k in range(2, n + 1)]
+
+
 def trial_specs(params: Params, positions: pd.DataFrame) -> tuple[list[TrialSpec], pd.DataFrame]:
-    """Every trial of the protocol (task, position, repetition order) and the manifest."""
+    """Every trial of the protocol (volunteer, task, position, repetition order), the manifest."""
     protocol, sim, subject = params.protocol, params.sim, params.subject
     scene = sc.Scene.from_params(protocol)
     chosen = sc.subsample(positions, protocol.positions_per_task)
     specs, rows = [], []
     index = 0
-    for task in protocol.tasks:
-        for _, row in chosen[chosen["task"] == task].iterrows():
-            objects = {o: np.array([row[f"{o}_{a}"] for a in "xyz"]) for o in sc.TASK_OBJECTS[task]}
-            targets = sc.wrist_targets(row, task, scene)
-            for rep in range(1, protocol.repetitions + 1):
-                pos = int(row["position_index"])
-                trial_id = f"{task}-p{pos:02d}-r{rep}"
-                fmt = sim.formats[index % len(sim.formats)]
-                nesm_path = f"nesm/{trial_id}.bag" if fmt == "ros1" else f"nesm/{trial_id}"
-                specs.append(
-                    TrialSpec(
-                        trial_id=trial_id,
-                        trial_index=index,
-                        task=task,
-                        position_index=pos,
-                        repetition=rep,
-                        subject_id=subject.subject_id,
-                        upper_arm=subject.upper_arm_m,
-                        forearm=subject.forearm_m,
-                        objects=objects,
-                        targets=targets,
-                        t0_ns=(sim.nesm_epoch_s + index * sim.trial_spacing_s) * 1_000_000_000,
+    for k, subject_id in enumerate(subject_ids(subject.subject_id, protocol.subjects), start=1):
+        prefix = "" if k == 1 else f"s{k:02d}-"
+        for task in protocol.tasks:
+            for _, row in chosen[chosen["task"] == task].iterrows():
+                objects = {
+                    o: np.array([row[f"{o}_{a}"] for a in "xyz"]) for o in sc.TASK_OBJECTS[task]
+                }
+                targets = sc.wrist_targets(row, task, scene)
+                for rep in range(1, protocol.repetitions + 1):
+                    pos = int(row["position_index"])
+                    trial_id = f"{prefix}{task}-p{pos:02d}-r{rep}"
+                    fmt = sim.formats[index % len(sim.formats)]
+                    nesm_path = f"nesm/{trial_id}.bag" if fmt == "ros1" else f"nesm/{trial_id}"
+                    specs.append(
+                        TrialSpec(
+                            trial_id=trial_id,
+                            trial_index=index,
+                            task=task,
+                            position_index=pos,
+                            repetition=rep,
+                            subject_id=subject_id,
+                            upper_arm=subject.upper_arm_m,
+                            forearm=subject.forearm_m,
+                            objects=objects,
+                            targets=targets,
+                            t0_ns=(sim.nesm_epoch_s + index * sim.trial_spacing_s) * 1_000_000_000,
+                        )
                     )
-                )
-                rows.append(
-                    (
-                        trial_id,
-                        subject.subject_id,
-                        subject.upper_arm_m,
-                        subject.forearm_m,
-                        task,
-                        pos,
-                        rep,
-                        nesm_path,
-                        f"imu/{trial_id}.mcap",
+                    rows.append(
+                        (
+                            trial_id,
+                            subject_id,
+                            subject.upper_arm_m,
+                            subject.forearm_m,
+                            task,
+                            pos,
+                            rep,
+                            nesm_path,
+                            f"imu/{trial_id}.mcap",
+                        )
                     )
-                )
-                index += 1
+                    index += 1
     return specs, pd.DataFrame(rows, columns=MANIFEST_COLUMNS)
 
 
@@ -130,9 +143,16 @@ def _write_parquet(df: pd.DataFrame, path: Path) -> None:
     df.to_parquet(path, index=False, engine="pyarrow", compression="zstd")
 
 
-def _simulate_into(out: Path, params: Params, specs: list[TrialSpec], manifest: pd.DataFrame,
-                   train: pd.DataFrame, evaluation: pd.DataFrame) -> list[dict[str, Any]]:
-    """Every trial's logs, the scene, the manifest and the truth into the empty folder `out`."""
+def _simulate_into(
+    out: Path,
+    params: Params,
+    specs: list[TrialSpec],
+    manifest: pd.DataFrame,
+    train: pd.DataFrame,
+    evaluation: pd.DataFrame,
+) -> tuple[list[dict[str, Any]], list[str], list[tuple[TrialSpec, Any]]]:
+    """Every trial's logs, the scene, the manifest and the truth into the empty folder `out`;
+    return each trial's stats and log format, and the plans kept for the recording."""
     (out / "nesm").mkdir(parents=True)
     (out / "imu").mkdir(parents=True)
     _write_parquet(train, out / "scene/train_positions.parquet")
@@ -146,20 +166,30 @@ def _simulate_into(out: Path, params: Params, specs: list[TrialSpec], manifest: 
     for s in specs:
         keep.append(seen[s.task] < n_rec)
         seen[s.task] += 1
+    # Streamed: each trial's truth goes to its file as the trial comes back (in trial order),
+    # so memory holds a few trials, not the dataset.
     jobs = (
-        delayed(_run_trial)(s, params, out, row.nesm_path, row.imu_path, k)
+        delayed(_run_trial)(s, params, worker_path(out), row.nesm_path, row.imu_path, k)
         for s, row, k in zip(specs, manifest.itertuples(), keep, strict=True)
     )
-    runner = Parallel(n_jobs=params.sim.n_jobs, return_as="generator", batch_size=4)
-    results = list(progress(runner(jobs), desc=STAGE, total=len(specs)))
+    stats_rows, formats, samples = [], [], []
+    truth = [(t, ParquetStream(out / f"truth/{t}.parquet")) for t in TRUTH_TABLES]
+    with parallel_backend(params.compute, params.sim.n_jobs) as engine, ExitStack() as stack:
+        log.info("per-trial work on %s", engine)
+        for _, stream in truth:
+            stack.enter_context(stream)
+        runner = Parallel(return_as="generator", batch_size=4)
+        results = progress(runner(jobs), desc=STAGE, total=len(specs))
+        for spec, r in zip(specs, results, strict=True):
+            for table, stream in truth:
+                stream.write(r[table])
+            stats_rows.append(r["stats"])
+            formats.append(r["format"])
+            if r["plan"] is not None:
+                samples.append((spec, r["plan"]))
 
     manifest.to_csv(out / "trials.csv", index=False, float_format="%.6g")
-    for table in ("joints", "boundaries", "clock", "objects"):
-        _write_parquet(
-            pd.concat([r[table] for r in results], ignore_index=True),
-            out / f"truth/{table}.parquet",
-        )
-    return results
+    return stats_rows, formats, samples
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -175,22 +205,22 @@ def main(argv: list[str] | None = None) -> int:
     evaluation = sc.eval_positions(params.protocol, params.seed)
     specs, manifest = trial_specs(params, train)
     log.info(
-        "simulating %d trials (%s) into %s with %d jobs",
+        "simulating %d trials (%s) into %s",
         len(specs),
         dict(Counter(s.task for s in specs)),
         final,
-        params.sim.n_jobs,
     )
     # Real recordings elsewhere are never touched; the simulated folder is this stage's own.
     guarded = [] if paths.simulated else [paths["recordings"]]
     with read_only(*guarded), atomic_dir(final) as out:
-        results = _simulate_into(out, params, specs, manifest, train, evaluation)
+        stats_rows, formats, samples = _simulate_into(
+            out, params, specs, manifest, train, evaluation)
     log.info("%s written", final)
-    stats = pd.DataFrame([r["stats"] for r in results])
+    stats = pd.DataFrame(stats_rows)
     metrics = {
-        "n_trials": len(results),
+        "n_trials": len(stats),
         "trials_per_task": dict(Counter(s.task for s in specs)),
-        "trials_per_format": dict(Counter(r["format"] for r in results)),
+        "trials_per_format": dict(Counter(formats)),
         "messages": int(stats["messages"].sum()),
         "dropped": int(stats["dropped"].sum()),
         "duplicated": int(stats["duplicated"].sum()),
@@ -213,9 +243,5 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     if params.rerun.enabled and params.rerun.sample_trials_per_task:
-        record(
-            params,
-            [(s, r["plan"]) for s, r in zip(specs, results, strict=True) if r["plan"] is not None],
-            paths["reports"] / "rerun",
-        )
+        record(params, samples, paths["reports"] / "rerun")
     return 0

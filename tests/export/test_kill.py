@@ -61,16 +61,17 @@ def test_killed_export_never_leaves_an_unverified_artifact(root: Path) -> None:
 def test_failed_parity_publishes_nothing(root: Path, monkeypatch) -> None:
     from pipeline.export import stage
     from pipeline.export.errors import ExportParityError
-    from pipeline.export.freeze import ParityResult
+    from pipeline.export.freeze import ChainedParity, MapsParity, ParityResult
 
-    def failing(*args, **kwargs) -> ParityResult:
-        loaded = artifact.read_manifest(Path(args[0]).parent)  # what parity sees: a whole
+    def failing(safe, batches, pt2_path, *args, **kwargs) -> ChainedParity:
+        loaded = artifact.read_manifest(Path(pt2_path).parent)  # what parity sees: a whole
         assert loaded["files"], "parity runs on the complete, hash-checked artifact"
-        return ParityResult(1.0, 1.0, 1, 0, 0, False, {})
+        return ChainedParity(artifact.PT2_FILE, ParityResult(1.0, 1.0, 1, 0, 0, False, {}), None,
+                             0.0, MapsParity())
 
     assert (root / "data/planner").exists()  # the previous test's artifact
     monkeypatch.chdir(root)
-    monkeypatch.setattr(stage.freeze, "parity_fresh_process", failing)
+    monkeypatch.setattr(stage.freeze, "chained_parity", failing)
     with pytest.raises(ExportParityError, match="parity failed"):
         stage.main(["--params", "params.yaml"])
     assert not (root / "data/planner").exists()  # the superseded artifact is gone too
