@@ -180,13 +180,16 @@ def main(argv: list[str] | None = None) -> int:
             envelope_arms,
             rest_postures(rest_q, envelope_arms),
         )
-        with torch.no_grad():
-            q_train, _, nv_train = planner64(*req)
         for s in ids:
-            rows = req[0] == subtasks.index(s)
+            rows = torch.nonzero(req[0] == subtasks.index(s))[:, 0]
             chained[s].append(req[3][rows].numpy())
-            n = int(nv_train[rows][0])
-            chained[s].append(q_train[rows][:, :n:ep.replan_state_stride].reshape(-1, 5).numpy())
+            # One subtask per call: the planner reads its maps once for all rows (a mixed
+            # batch gathers every row's maps).
+            for part in rows.split(ep.parity_chunk):
+                with torch.no_grad():
+                    q_s, _, nv_s = planner64(*(t[part] for t in req))
+                n = int(nv_s[0])
+                chained[s].append(q_s[:, :n:ep.replan_state_stride].reshape(-1, 5).numpy())
     for s in subtasks:
         task_id = SUBTASKS[s].task
         contexts.append(

@@ -487,7 +487,15 @@ class Planner(torch.nn.Module):
         pos_col = self.map_offset[idx]  # (B,)
         last_col = pos_col + n_valid - 1
         c = coeffs.permute(1, 2, 0)  # (5, R, B)
-        pos, vel = windows[:, :, pos_col], windows[:, :, pos_col + n_valid]  # (5, R, B, T)
+        if _one_subtask(idx):
+            # Offline batches (evaluate, export's parity) plan one subtask in every row: its
+            # window is read once and broadcast over the rows. The products and sums below are
+            # the same, in the same order, so the plan is bitwise that of the gather.
+            shape = (-1, -1, len(idx), -1)
+            pos = windows[:, :, pos_col[:1]].expand(shape)
+            vel = windows[:, :, (pos_col + n_valid)[:1]].expand(shape)
+        else:
+            pos, vel = windows[:, :, pos_col], windows[:, :, pos_col + n_valid]  # (5, R, B, T)
         nb, n_rows = _BASE_ROWS, c.shape[1]
 
         # The sums over the rows written out: the compiled kernel then loops over (joint,
@@ -591,6 +599,14 @@ def planner_input_slots(subtask: str, columns: Sequence[str] | None = None) -> l
         raise PlannerError(f"subtask {subtask}: inputs {missing} are not in its task's context "
                            f"{task_cols}")
     return [task_cols.index(c) for c in columns]
+
+
+def _one_subtask(idx: torch.Tensor) -> bool:
+    """True when eager code plans a single subtask in every row of `idx` (never while
+    `torch.export` or `torch.compile` trace: the exported graph always gathers per row)."""
+    if torch.compiler.is_compiling() or torch.compiler.is_exporting() or len(idx) == 0:
+        return False
+    return bool((idx == idx[0]).all())
 
 
 def rollout_maps_for(basis_df: pd.DataFrame, subtask: str, s: np.ndarray,

@@ -379,6 +379,26 @@ def test_shared_subtask_path_equals_the_per_row_gather(trained, mode):
         assert not torch.allclose(other[0], planner.networks(idx, ctx)[0])
 
 
+@pytest.mark.parametrize("subtask", ["1-1", "2-3", "3-3"])
+def test_one_subtask_batches_plan_bitwise_as_mixed_batches(trained, subtask):
+    """A batch of one subtask reads its maps once and broadcasts them (`_one_subtask`); a
+    batch with one row of another subtask gathers per row. The shared rows must be identical,
+    bit for bit, positions and velocities."""
+    planner = _planner(trained)
+    idx, ctx, arms, q0 = _requests(planner, trained, subtask)
+    qd0 = torch.linspace(-0.2, 0.2, 5, dtype=F64).expand_as(q0).clone()
+    other = (planner.subtasks.index(subtask) + 1) % len(planner.subtasks)
+    mixed_idx = torch.cat([idx, torch.tensor([other])])
+    ctx1, arms1, q01, qd01 = (torch.cat([t, t[:1]]) for t in (ctx, arms, q0, qd0))
+    with torch.no_grad():
+        one = planner(idx, ctx, arms, q0, qd0)
+        mixed = planner(mixed_idx, ctx1, arms1, q01, qd01)
+    n = len(idx)
+    for a, b in zip(one, mixed, strict=True):
+        assert torch.equal(a, b[:n])
+    assert not torch.equal(mixed[0][n, : int(mixed[2][n])], one[0][0, : int(mixed[2][n])])
+
+
 def _limited_planner(trained, **kw):
     from pipeline.cli import load_all_params
 
