@@ -50,7 +50,13 @@ def temp_siblings(final: Path) -> list[Path]:
 
 
 def files_in_temp(final: Path, pattern: str = "*") -> int:
-    return sum(len(list(t.rglob(pattern))) for t in temp_siblings(final))
+    n = 0
+    for temp in temp_siblings(final):
+        try:
+            n += len(list(temp.rglob(pattern)))
+        except FileNotFoundError:  # the stage published (renamed) it while it was listed
+            pass
+    return n
 
 
 def assert_whole_or_absent(final: Path, reference: dict[str, str]) -> None:
