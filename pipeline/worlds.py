@@ -194,11 +194,27 @@ def run_worlds(worlds: Sequence[World], cwd: Path, jobs: int, extra: Mapping[str
     params = yaml.safe_load((cwd / "params.yaml").read_text())
     check_overrides(worlds, params)
     check_overrides([World(name="extra", set=dict(extra))], params)
+    # The experiments derive from the commit checked out now; a commit made while they run
+    # moves HEAD, and `dvc exp show` of the new HEAD would list none of them.
+    baseline = git_head(cwd)
     for w in worlds:
         _dvc(queue_command(w, extra, targets)[1:], cwd)
     _dvc(["queue", "start", "-j", str(jobs)], cwd)
     wait_for_queue(cwd)
-    show = json.loads(_dvc(["exp", "show", "--json"], cwd))
+    return write_aggregate(worlds, cwd, baseline)
+
+
+def git_head(cwd: Path) -> str:
+    proc = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise ComputationError(f"{cwd}: not a git checkout ({proc.stderr.strip()})")
+    return proc.stdout.strip()
+
+
+def write_aggregate(worlds: Sequence[World], cwd: Path, baseline: str) -> dict[str, Any]:
+    """`reports/worlds.json` and `reports/worlds.md` from the experiments derived from
+    `baseline` (``dvc exp show --json --rev baseline``)."""
+    show = json.loads(_dvc(["exp", "show", "--json", "--rev", baseline], cwd))
     agg = aggregate(summaries_from_exp_show(show), worlds)
     reports = cwd / "reports"
     reports.mkdir(exist_ok=True)
@@ -213,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="*", help="run only these worlds")
     parser.add_argument("--jobs", type=int, default=1, help="DVC queue workers")
     parser.add_argument("--profile", help="a YAML of params overrides applied to every world")
+    parser.add_argument("--aggregate-only", metavar="COMMIT",
+                        help="run nothing: aggregate the world experiments derived from COMMIT")
     args = parser.parse_args(argv)
     worlds = load_worlds(args.worlds)
     if args.only:
@@ -223,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
     extra: dict[str, Scalar] = {}
     if args.profile:
         extra = dict(_flatten(yaml.safe_load(Path(args.profile).read_text()) or {}))
-    agg = run_worlds(worlds, Path.cwd(), args.jobs, extra)
+    if args.aggregate_only:
+        agg = write_aggregate(worlds, Path.cwd(), args.aggregate_only)
+    else:
+        agg = run_worlds(worlds, Path.cwd(), args.jobs, extra)
     print(markdown(agg), file=sys.stdout)
     return 0 if agg["all_passed"] else 1
 

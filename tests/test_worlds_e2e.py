@@ -42,3 +42,15 @@ def test_two_worlds_run_as_experiments_and_compare(tmp_path) -> None:
     # The two worlds really differ: another seed and volunteer give other figures.
     fit = agg["figures"]["fit_rmse_deg_median"]["worlds"]
     assert fit["default"]["value"] != fit["other"]["value"]
+
+    # A commit after the sweep (HEAD moves): the worlds are still found from their baseline.
+    baseline = run(["git", "rev-parse", "HEAD"], repo).stdout.strip()
+    (repo / "NOTES.md").write_text("a later commit\n")
+    run(["git", "add", "NOTES.md"], repo)
+    run(["git", "commit", "-qm", "later"], repo)
+    (repo / "reports/worlds.json").unlink()
+    run([sys.executable, "-m", "pipeline", "worlds", "--worlds", "two-worlds.yaml",
+         "--aggregate-only", baseline], repo, check=False)
+    again = json.loads((repo / "reports/worlds.json").read_text())
+    assert again["figures"] == agg["figures"]
+    assert again["worlds"]["default"]["ran"] and again["worlds"]["other"]["ran"]
