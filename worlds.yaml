@@ -7,11 +7,15 @@ worlds:
     description: the embedded default (volunteer 0.33/0.30 m, NESM 200 Hz)
     set: {}
   - name: short-arms-fast-rig
-    description: small volunteer, NESM at 1 kHz, half the IMU noise, short pauses
+    # The default workspace puts wrist targets up to 0.53 m from the shoulder: this volunteer's
+    # whole reach, so simulate refuses (no swivel angle inside the joint ranges). The lab places
+    # the objects within the volunteer's reach: hi = 0.48 m, 0.9 x the reach.
+    description: small volunteer (objects within 0.9 x its reach), NESM at 1 kHz, half the IMU noise, short pauses
     set:
       seed: 7
       subject.upper_arm_m: 0.28
       subject.forearm_m: 0.25
+      protocol.workspace.distance_m.hi: 0.48
       sim.nesm.rate_hz: 1000.0
       sim.imu.orientation_noise_deg: 0.15
       sim.imu.gyro_noise_rad_s: 0.005

@@ -211,11 +211,16 @@ def git_head(cwd: Path) -> str:
     return proc.stdout.strip()
 
 
-def write_aggregate(worlds: Sequence[World], cwd: Path, baseline: str) -> dict[str, Any]:
+def write_aggregate(worlds: Sequence[World], cwd: Path, baseline: str | Sequence[str]
+                    ) -> dict[str, Any]:
     """`reports/worlds.json` and `reports/worlds.md` from the experiments derived from
-    `baseline` (``dvc exp show --json --rev baseline``)."""
-    show = json.loads(_dvc(["exp", "show", "--json", "--rev", baseline], cwd))
-    agg = aggregate(summaries_from_exp_show(show), worlds)
+    `baseline` (``dvc exp show --json --rev baseline``; with several commits, a world found
+    under more than one takes the last one's)."""
+    summaries: dict[str, dict[str, Any]] = {}
+    for rev in [baseline] if isinstance(baseline, str) else baseline:
+        show = json.loads(_dvc(["exp", "show", "--json", "--rev", rev], cwd))
+        summaries.update(summaries_from_exp_show(show))
+    agg = aggregate(summaries, worlds)
     reports = cwd / "reports"
     reports.mkdir(exist_ok=True)
     (reports / "worlds.json").write_text(json.dumps(agg, indent=2) + "\n")
@@ -229,8 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", nargs="*", help="run only these worlds")
     parser.add_argument("--jobs", type=int, default=1, help="DVC queue workers")
     parser.add_argument("--profile", help="a YAML of params overrides applied to every world")
-    parser.add_argument("--aggregate-only", metavar="COMMIT",
-                        help="run nothing: aggregate the world experiments derived from COMMIT")
+    parser.add_argument("--aggregate-only", metavar="COMMIT", nargs="+",
+                        help="run nothing: aggregate the world experiments derived from these "
+                             "commits (a world found under several: the last commit's)")
     args = parser.parse_args(argv)
     worlds = load_worlds(args.worlds)
     if args.only:
