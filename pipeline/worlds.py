@@ -28,6 +28,7 @@ from pipeline.core.errors import ComputationError, InputError, ParamsError
 SAFE_NAME = re.compile(r"^[a-z0-9][a-z0-9-]{0,47}$")
 PREFIX = "world-"
 SUMMARY = "reports/summary.json"
+EVALUATION = "reports/evaluation.json"
 Scalar = float | int | str | bool
 
 
@@ -111,12 +112,26 @@ def _experiments(node: Any) -> Iterator[dict[str, Any]]:
                 yield from _experiments(value)
 
 
+def _finished(entry: Mapping[str, Any]) -> bool:
+    """An experiment that ran to its end: a failed one (`error`) and a running one (its data
+    read from the live workspace) show the baseline's or partial metrics, never their own."""
+    return entry.get("error") is None and (entry.get("data") or {}).get("rev") != "workspace"
+
+
+def failed_from_exp_show(show: Any) -> dict[str, str]:
+    """World name → the error of its failed experiment."""
+    return {e["name"][len(PREFIX):]: str((e.get("error") or {}).get("msg") or "failed")
+            for e in _experiments(show)
+            if e["name"].startswith(PREFIX) and e.get("error") is not None}
+
+
 def summaries_from_exp_show(show: Any) -> dict[str, dict[str, Any]]:
-    """World name → its `reports/summary.json` contents, from ``dvc exp show --json``."""
+    """World name → its `reports/summary.json` contents, from ``dvc exp show --json`` (finished
+    experiments only)."""
     out: dict[str, dict[str, Any]] = {}
     for entry in _experiments(show):
         name = entry["name"]
-        if not name.startswith(PREFIX):
+        if not name.startswith(PREFIX) or not _finished(entry):
             continue
         metrics = (entry["data"].get("metrics") or {}).get(SUMMARY) or {}
         if "data" in metrics:
@@ -124,8 +139,36 @@ def summaries_from_exp_show(show: Any) -> dict[str, dict[str, Any]]:
     return out
 
 
-def aggregate(summaries: Mapping[str, Mapping[str, Any]], worlds: Sequence[World]
-              ) -> dict[str, Any]:
+def feasible_success(evaluation: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """Per method and protocol (CA, GCA-sim), success by the printed indices pooled over the
+    tasks on the cases where the feasibility sweep finds a posture inside the ranges that meets
+    the threshold, from `evaluation.json: feasibility.success_where_feasible`."""
+    table = (evaluation.get("feasibility") or {}).get("success_where_feasible") or {}
+    out: dict[str, dict[str, float]] = {}
+    for method, tasks in table.items():
+        n = sum(t["n_feasible"] for t in tasks.values())
+        n_all = n + sum(t["n_infeasible"] for t in tasks.values())
+        ok = sum(t["n_feasible"] * (t["success_rate_where_feasible"] or 0.0)
+                 for t in tasks.values())
+        out[method] = {"n_feasible": n, "n_cases": n_all,
+                       "success_where_feasible_pct": ok / n if n else float("nan")}
+    return out
+
+
+def feasibility_from_exp_show(show: Any) -> dict[str, dict[str, dict[str, float]]]:
+    """World name → `feasible_success` of its `reports/evaluation.json`."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for entry in _experiments(show):
+        name = entry["name"]
+        metrics = (entry["data"].get("metrics") or {}).get(EVALUATION) or {}
+        if name.startswith(PREFIX) and _finished(entry) and "data" in metrics:
+            out[name[len(PREFIX):]] = feasible_success(metrics["data"])
+    return out
+
+
+def aggregate(summaries: Mapping[str, Mapping[str, Any]], worlds: Sequence[World],
+              feasibility: Mapping[str, Mapping[str, Any]] | None = None,
+              failed_runs: Mapping[str, str] | None = None) -> dict[str, Any]:
     """Figures × worlds with value, target and pass/fail; worlds without results are 'missing'."""
     names = [w.name for w in worlds]
     figures: dict[str, dict[str, Any]] = {}
@@ -136,12 +179,15 @@ def aggregate(summaries: Mapping[str, Mapping[str, Any]], worlds: Sequence[World
             row["worlds"][world] = {"value": t["value"], "target": t["target"],
                                     "passed": t["passed"]}
     per_world = {w: {"ran": w in summaries,
+                     "run_error": None if w in summaries else (failed_runs or {}).get(w),
                      "n_passed": summaries.get(w, {}).get("n_passed"),
                      "n_figures": summaries.get(w, {}).get("n_figures"),
                      "failed": summaries.get(w, {}).get("failed")} for w in names}
     return {"worlds": {w.name: {"description": w.description, "set": w.set, **per_world[w.name]}
                        for w in worlds},
             "figures": figures,
+            "success_where_feasible": {w: dict((feasibility or {}).get(w, {})) for w in names
+                                       if w in (feasibility or {})},
             "all_passed": all(p["ran"] and not p["failed"] for p in per_world.values())}
 
 
@@ -162,10 +208,25 @@ def markdown(agg: Mapping[str, Any]) -> str:
                          f"{v['value']:.4g} {'✓' if v['passed'] else '✗'}")
         target = targets.pop() if len(targets) == 1 else f"{row['op']} (per world)"
         lines.append(f"| {fig} | {target} {row['unit']} | " + " | ".join(cells) + " |")
+    feasible = agg.get("success_where_feasible") or {}
+    if feasible:
+        lines += ["", "Success by the printed indices where the feasibility sweep finds a posture "
+                  "inside the mechanical ranges that meets the threshold (cases feasible / all):",
+                  "", "| method | " + " | ".join(worlds) + " |", "|---|" + "---|" * len(worlds)]
+        methods = sorted({m for table in feasible.values() for m in table})
+        for m in methods:
+            cells = []
+            for w in worlds:
+                v = feasible.get(w, {}).get(m)
+                cells.append("missing" if v is None else
+                             f"{v['success_where_feasible_pct']:.4g} % "
+                             f"({v['n_feasible']}/{v['n_cases']})")
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
     lines += ["", "| world | passed | description |", "|---|---|---|"]
     for w, info in agg["worlds"].items():
-        passed = ("did not run" if not info["ran"]
-                  else f"{info['n_passed']}/{info['n_figures']}")
+        passed = (f"{info['n_passed']}/{info['n_figures']}" if info["ran"]
+                  else f"run failed ({info['run_error']})" if info.get("run_error")
+                  else "did not run")
         lines.append(f"| {w} | {passed} | {info['description']} |")
     return "\n".join(lines) + "\n"
 
@@ -217,10 +278,14 @@ def write_aggregate(worlds: Sequence[World], cwd: Path, baseline: str | Sequence
     `baseline` (``dvc exp show --json --rev baseline``; with several commits, a world found
     under more than one takes the last one's)."""
     summaries: dict[str, dict[str, Any]] = {}
+    feasibility: dict[str, dict[str, dict[str, float]]] = {}
+    failed: dict[str, str] = {}
     for rev in [baseline] if isinstance(baseline, str) else baseline:
         show = json.loads(_dvc(["exp", "show", "--json", "--rev", rev], cwd))
         summaries.update(summaries_from_exp_show(show))
-    agg = aggregate(summaries, worlds)
+        feasibility.update(feasibility_from_exp_show(show))
+        failed.update(failed_from_exp_show(show))
+    agg = aggregate(summaries, worlds, feasibility, failed)
     reports = cwd / "reports"
     reports.mkdir(exist_ok=True)
     (reports / "worlds.json").write_text(json.dumps(agg, indent=2) + "\n")

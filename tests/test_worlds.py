@@ -12,6 +12,8 @@ from pipeline.worlds import (
     World,
     aggregate,
     check_overrides,
+    failed_from_exp_show,
+    feasible_success,
     load_worlds,
     markdown,
     queue_command,
@@ -99,3 +101,34 @@ def test_aggregate_puts_worlds_side_by_side_and_flags_missing_ones() -> None:
     assert "| x | <= 1 mm | 0.5 ✓ | 3 ✗ | missing |" in md
     assert "did not run" in md
     json.dumps(agg)  # plain JSON
+
+
+def test_feasible_success_pools_the_tasks_by_their_feasible_cases() -> None:
+    evaluation = {"feasibility": {"success_where_feasible": {"dmp": {
+        "drink": {"n_feasible": 3, "n_infeasible": 1, "success_rate_where_feasible": 100.0},
+        "shap": {"n_feasible": 1, "n_infeasible": 0, "success_rate_where_feasible": 0.0},
+        "pour": {"n_feasible": 0, "n_infeasible": 2, "success_rate_where_feasible": None}}}}}
+    got = feasible_success(evaluation)["dmp"]
+    assert got == {"n_feasible": 4, "n_cases": 7, "success_where_feasible_pct": 75.0}
+    agg = aggregate({"a": _summary(0.5, True)}, [World(name="a")], {"a": {"dmp": got}})
+    assert "| dmp | 75 % (4/7) |" in markdown(agg)
+
+
+def test_failed_and_running_experiments_are_not_read_as_results() -> None:
+    """A failed experiment and a running one show the baseline's (or partial) metrics in
+    `dvc exp show --json`; neither may count as its world's figures."""
+    baseline_summary = {"metrics": {"reports/summary.json": {"data": _summary(0.5, True)}}}
+    show = [{"rev": "abc", "name": "main", "data": {}, "experiments": [
+        {"revs": [{"rev": "e1", "name": "world-failed", "error": {"msg": "Experiment run failed"},
+                   "data": {"rev": "e1", **baseline_summary}}]},
+        {"revs": [{"rev": "e2", "name": "world-running", "error": None,
+                   "data": {"rev": "workspace", **baseline_summary}}]},
+        {"revs": [{"rev": "e3", "name": "world-done", "error": None,
+                   "data": {"rev": "e3", **baseline_summary}}]}]}]
+    assert set(summaries_from_exp_show(show)) == {"done"}
+    assert failed_from_exp_show(show) == {"failed": "Experiment run failed"}
+    worlds = [World(name="failed"), World(name="running"), World(name="done")]
+    md = markdown(aggregate(summaries_from_exp_show(show), worlds, None,
+                            failed_from_exp_show(show)))
+    assert "| failed | run failed (Experiment run failed) |" in md
+    assert "| running | did not run |" in md
