@@ -35,6 +35,8 @@ from typing import Any
 import psutil
 import yaml
 
+from benchmarks.timing import tree_rss
+
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("simulate", "ingest", "segment", "fit", "train")
 SIZES = {1: (1, 5), 4: (2, 10), 16: (4, 20)}  # factor -> (subjects, repetitions)
@@ -44,16 +46,6 @@ MEMORY_FACTOR = 2.0  # peak at k x <= MEMORY_FACTOR * peak at 1x
 RUNS = ROOT / "reports" / "scale_runs.jsonl"
 PLOT = ROOT / "docs" / "scale.png"
 SAMPLE_S = 0.2
-
-
-def _tree_rss(proc: psutil.Process) -> int:
-    total = 0
-    for p in [proc, *proc.children(recursive=True)]:
-        try:
-            total += p.memory_info().rss
-        except psutil.Error:
-            pass
-    return total
 
 
 def run_stage(root: Path, stage: str) -> dict[str, float]:
@@ -68,7 +60,7 @@ def run_stage(root: Path, stage: str) -> dict[str, float]:
     def sample() -> None:
         while proc.poll() is None:
             try:
-                peak[0] = max(peak[0], _tree_rss(ps))
+                peak[0] = max(peak[0], tree_rss(ps))
             except psutil.Error:
                 pass
             time.sleep(SAMPLE_S)

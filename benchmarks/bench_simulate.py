@@ -20,17 +20,9 @@ from pathlib import Path
 import psutil
 import yaml
 
+from benchmarks.timing import tree_rss
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _tree_rss(proc: psutil.Process) -> int:
-    total = 0
-    for p in [proc, *proc.children(recursive=True)]:
-        try:
-            total += p.memory_info().rss
-        except psutil.Error:
-            pass
-    return total
 
 
 def _timed_run(params: Path, tmp: Path) -> dict[str, float]:
@@ -47,7 +39,7 @@ def _timed_run(params: Path, tmp: Path) -> dict[str, float]:
     def sample() -> None:
         while proc.poll() is None:
             try:
-                peak[0] = max(peak[0], _tree_rss(ps))
+                peak[0] = max(peak[0], tree_rss(ps))
             except psutil.Error:
                 pass
             time.sleep(0.2)
