@@ -27,15 +27,13 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
-import psutil
 import yaml
 
-from benchmarks.timing import tree_rss
+from benchmarks.timing import sample_peak_rss
 
 ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("simulate", "ingest", "segment", "fit", "train")
@@ -54,27 +52,15 @@ def run_stage(root: Path, stage: str) -> dict[str, float]:
     log = open(root / f"{stage}.stderr", "wb")  # closed below
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=log)
-    ps = psutil.Process(proc.pid)
-    peak = [0]
-
-    def sample() -> None:
-        while proc.poll() is None:
-            try:
-                peak[0] = max(peak[0], tree_rss(ps))
-            except psutil.Error:
-                pass
-            time.sleep(SAMPLE_S)
-
-    thread = threading.Thread(target=sample, daemon=True)
-    thread.start()
+    peak_rss = sample_peak_rss(proc, SAMPLE_S)
     proc.wait()
     wall = time.perf_counter() - start
-    thread.join()
+    peak = peak_rss()
     log.close()
     if proc.returncode != 0:
         tail = (root / f"{stage}.stderr").read_text(errors="replace")[-3000:]
         raise RuntimeError(f"{stage} failed ({proc.returncode}) in {root}:\n{tail}")
-    return {"wall_s": round(wall, 2), "peak_rss_mib": round(peak[0] / 2**20, 1)}
+    return {"wall_s": round(wall, 2), "peak_rss_mib": round(peak / 2**20, 1)}
 
 
 def snapshot(parent: Path) -> Path:

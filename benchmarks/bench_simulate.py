@@ -13,14 +13,12 @@ import json
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-import psutil
 import yaml
 
-from benchmarks.timing import tree_rss
+from benchmarks.timing import sample_peak_rss
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,27 +31,15 @@ def _timed_run(params: Path, tmp: Path) -> dict[str, float]:
     cmd = [sys.executable, "-m", "pipeline", "simulate", "--params", str(params)]
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    ps = psutil.Process(proc.pid)
-    peak = [0]
-
-    def sample() -> None:
-        while proc.poll() is None:
-            try:
-                peak[0] = max(peak[0], tree_rss(ps))
-            except psutil.Error:
-                pass
-            time.sleep(0.2)
-
-    thread = threading.Thread(target=sample, daemon=True)
-    thread.start()
+    peak_rss = sample_peak_rss(proc)
     _, err = proc.communicate()
     wall = time.perf_counter() - start
-    thread.join()
+    peak = peak_rss()
     if proc.returncode != 0:
         raise RuntimeError(f"simulate failed ({proc.returncode}):\n{err.decode()[-3000:]}")
     metrics = json.loads((tmp / "reports" / "simulate.json").read_text())
     size = sum(p.stat().st_size for p in (tmp / "raw").rglob("*") if p.is_file())
-    return {"wall_s": wall, "peak_rss_mib": peak[0] / 2**20, "n_trials": metrics["n_trials"],
+    return {"wall_s": wall, "peak_rss_mib": peak / 2**20, "n_trials": metrics["n_trials"],
             "messages": metrics["messages"], "raw_mib": size / 2**20}
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import statistics
+import subprocess
+import threading
 import time
 from collections.abc import Callable
 
@@ -30,3 +32,27 @@ def tree_rss(proc: psutil.Process) -> int:
         except psutil.Error:
             pass
     return total
+
+
+def sample_peak_rss(proc: subprocess.Popen, every_s: float = 0.2) -> Callable[[], int]:
+    """Sample the tree RSS of `proc` every `every_s` until it ends, in a thread; the returned
+    function waits for the thread and gives the peak [bytes]."""
+    ps = psutil.Process(proc.pid)
+    peak = [0]
+
+    def sample() -> None:
+        while proc.poll() is None:
+            try:
+                peak[0] = max(peak[0], tree_rss(ps))
+            except psutil.Error:
+                pass
+            time.sleep(every_s)
+
+    thread = threading.Thread(target=sample, daemon=True)
+    thread.start()
+
+    def result() -> int:
+        thread.join()
+        return peak[0]
+
+    return result
