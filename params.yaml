@@ -178,6 +178,7 @@ ingest:                      # bags + MCAP in, clean trials out (pipeline/ingest
     step_tolerance_deg: 0.5  # |dq - trapezoid(velocity) dt| per sample step (clean: < 0.2)
     velocity_tolerance_deg_s: 60.0 # |v - central difference of q| (clean: < 20)
     consistency_max_dt_s: 0.05     # longer steps (gaps) are checked by the jump rule only
+    velocity_window_s: 0.01        # span of the velocity rule's central difference (>= 1 sample each side)
     imu_gyro_range_deg_s: 2000.0   # Xsens MTw Awinda full range (User Manual MW0502P)
     imu_accel_range_m_s2: 160.0    # Xsens MTw Awinda full range, 16 g
     quaternion_norm_tolerance: 1.0e-3

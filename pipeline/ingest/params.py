@@ -102,6 +102,9 @@ class Plausibility(Section):
     velocity_tolerance_deg_s: float = Field(default=60.0, gt=0.0)
     # Steps longer than this (dropped messages, gaps) are not integrated; the jump rule applies.
     consistency_max_dt_s: float = Field(default=0.05, gt=0.0)
+    # The central difference of `velocity_tolerance_deg_s` spans about this (at least one
+    # sample each side): 2 samples at 200 Hz, 10 at 1 kHz, so stamp jitter counts the same.
+    velocity_window_s: float = Field(default=0.01, gt=0.0, le=0.05)
     # Xsens MTw Awinda (the paper's M-IMU), User Manual MW0502P: gyroscope full range
     # +-2000 deg/s, accelerometer full range +-160 m/s^2 (16 g), per axis.
     imu_gyro_range_deg_s: float = Field(default=2000.0, gt=0.0)

@@ -14,9 +14,10 @@ rule                     fails when
 ``joint_jump``           |q_k+1 - q_k| > ``max_joint_speed_deg_s`` dt + ``step_tolerance_deg``
 ``position_velocity``    |q_k+1 - q_k - (v_k + v_k+1) dt / 2| > ``step_tolerance_deg`` (trapezoid
                          rule: position and velocity disagree; steps up to ``consistency_max_dt_s``)
-``velocity_difference``  |v_k - (q_k+1 - q_k-1) / (t_k+1 - t_k-1)| > ``velocity_tolerance_deg_s``
-                         (a velocity sample the positions around it do not show; one-sided at the
-                         ends; steps up to ``consistency_max_dt_s``)
+``velocity_difference``  |v_k - (q_k+m - q_k-m) / (t_k+m - t_k-m)| > ``velocity_tolerance_deg_s``,
+                         m = max(1, round(``velocity_window_s`` / 2 dt)) (a velocity sample the
+                         positions around it do not show; one-sided at the ends; steps up to
+                         ``consistency_max_dt_s``)
 ``imu_gyro_range``       any axis of the angular velocity beyond the gyroscope's full range
 ``imu_accel_range``      any axis of the acceleration beyond the accelerometer's full range
 ``quaternion_norm``      | |q| - 1 | > ``quaternion_norm_tolerance`` (IMU and tracker orientations)
@@ -61,6 +62,7 @@ class PlausibilityLimits:
     step_tolerance_rad: float
     velocity_tolerance_rad_s: float
     consistency_max_dt_s: float
+    velocity_window_s: float
     gyro_range_rad_s: float
     accel_range_m_s2: float
     quaternion_norm_tolerance: float
@@ -77,6 +79,7 @@ class PlausibilityLimits:
             step_tolerance_rad=float(np.deg2rad(p.step_tolerance_deg)),
             velocity_tolerance_rad_s=float(np.deg2rad(p.velocity_tolerance_deg_s)),
             consistency_max_dt_s=p.consistency_max_dt_s,
+            velocity_window_s=p.velocity_window_s,
             gyro_range_rad_s=float(np.deg2rad(p.imu_gyro_range_deg_s)),
             accel_range_m_s2=p.imu_accel_range_m_s2,
             quaternion_norm_tolerance=p.quaternion_norm_tolerance,
@@ -154,10 +157,19 @@ def check_joints(file: str, stream: Stream, names: list[str], limits: Plausibili
                     f"{_deg(dq[k, j] - residual[k, j]):+.4f} deg (difference "
                     f"{_deg(residual[k, j]):+.4f} > {_deg(tol):.2f} deg)")
     # Each velocity against the positions around it: central differences inside, one-sided at
-    # the ends (a glitch in one velocity sample moves the trapezoid sum by only v dt / 2).
+    # the ends (a glitch in one velocity sample moves the trapezoid sum by only v dt / 2). The
+    # difference spans about `velocity_window_s` (at least the neighbours): stamp jitter and
+    # quantisation are fixed in seconds and degrees, so over two samples of a 1 kHz rig they
+    # alone exceed the tolerance (1 kHz simulated logs: 98 % quarantined over 2 ms).
     t = (stream.stamp_ns - stream.stamp_ns[0]) / 1e9
-    lo_i = np.r_[0, np.arange(q.shape[0] - 2), q.shape[0] - 2]
-    hi_i = np.r_[1, np.arange(2, q.shape[0]), q.shape[0] - 1]
+    n = q.shape[0]
+    step = float(np.median(np.diff(t))) if n > 1 else 0.0
+    half = max(1, round(limits.velocity_window_s / (2.0 * step))) if step > 0 else 1
+    k_all = np.arange(n)
+    lo_i = np.clip(k_all - half, 0, n - 1)
+    hi_i = np.clip(k_all + half, 0, n - 1)
+    ends = lo_i == hi_i  # a one-sample stream: nothing to difference
+    hi_i = np.where(ends, np.minimum(lo_i + 1, n - 1), hi_i)
     span = (t[hi_i] - t[lo_i])[:, None]
     slope = (q[hi_i] - q[lo_i]) / span
     gap = np.maximum(t[hi_i] - t, t - t[lo_i])[:, None]  # the longer of the steps used

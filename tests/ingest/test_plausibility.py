@@ -264,3 +264,31 @@ def test_single_bit_flips_over_one_degree_are_flagged_in_99_percent(world: Path)
     assert big["rate"] >= 0.99, result["missed"]
     assert result["blamed_the_joint_stream"] == 1.0
     assert result["trials"] == 3
+
+
+@pytest.mark.parametrize("rate", [100.0, 200.0, 500.0, 1000.0])
+def test_the_velocity_rule_holds_at_every_rig_rate_and_still_catches_a_glitch(rate) -> None:
+    """Stamp jitter (0.2 ms sd, the simulated rig's) and encoder quantisation are fixed in
+    seconds and degrees: over two samples of a 1 kHz rig they alone exceed the tolerance at
+    200 deg/s, so the difference spans `velocity_window_s`. A clean jittered stream passes at
+    every rate; one velocity sample off by +100 deg/s is still refused."""
+    n = int(3.0 * rate)
+    t = np.arange(n) / rate
+    amplitude, freq = np.array([0.1, 0.5, 0.1, 0.3]), 1.1  # sFE peaks at 3.5 rad/s, 200 deg/s
+    phase = 2 * np.pi * freq * t[:, None]
+    q = np.array([-0.6, -0.6, -0.3, 1.0]) + amplitude * np.sin(phase)
+    v = amplitude * 2 * np.pi * freq * np.cos(phase)
+    quantum = 2 * np.pi / 2**14
+    q = np.round(q / quantum) * quantum
+    stamp = T0 + np.round((t + np.random.default_rng(3).normal(0.0, 0.2e-3, n)) * 1e9)
+    order = np.argsort(stamp, kind="stable")  # as the readers sort a stream by its stamps
+    stamp, q, v = stamp[order].astype(np.int64), q[order], v[order]
+    clean = Stream(JS, stamp, stamp + 1_000_000,
+                   {"position": q, "velocity": v, "effort": np.zeros_like(q)})
+    check_nesm(_nesm(clean), LIMITS)
+    k = n // 3
+    glitch = _with(clean, "velocity", k, 1, v[k, 1] + np.deg2rad(100.0))
+    err = _fails(check_nesm, _nesm(glitch), LIMITS)
+    # At 100 Hz the glitch moves the trapezoid sum by 0.5 deg: that rule refuses it first.
+    assert err.rule == ("position_velocity" if rate < 200 else "velocity_difference")
+    assert err.time_ns in (int(stamp[k]), int(stamp[k + 1]))
