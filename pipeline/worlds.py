@@ -125,18 +125,23 @@ def failed_from_exp_show(show: Any) -> dict[str, str]:
             if e["name"].startswith(PREFIX) and e.get("error") is not None}
 
 
-def summaries_from_exp_show(show: Any) -> dict[str, dict[str, Any]]:
-    """World name → its `reports/summary.json` contents, from ``dvc exp show --json`` (finished
-    experiments only)."""
+def world_metrics(show: Any, path: str) -> dict[str, dict[str, Any]]:
+    """World name → the metrics file `path` of its finished experiment, from
+    ``dvc exp show --json``."""
     out: dict[str, dict[str, Any]] = {}
     for entry in _experiments(show):
         name = entry["name"]
         if not name.startswith(PREFIX) or not _finished(entry):
             continue
-        metrics = (entry["data"].get("metrics") or {}).get(SUMMARY) or {}
+        metrics = (entry["data"].get("metrics") or {}).get(path) or {}
         if "data" in metrics:
             out[name[len(PREFIX):]] = metrics["data"]
     return out
+
+
+def summaries_from_exp_show(show: Any) -> dict[str, dict[str, Any]]:
+    """World name → its `reports/summary.json` contents (finished experiments only)."""
+    return world_metrics(show, SUMMARY)
 
 
 def feasible_success(evaluation: Mapping[str, Any]) -> dict[str, dict[str, float]]:
@@ -157,13 +162,7 @@ def feasible_success(evaluation: Mapping[str, Any]) -> dict[str, dict[str, float
 
 def feasibility_from_exp_show(show: Any) -> dict[str, dict[str, dict[str, float]]]:
     """World name → `feasible_success` of its `reports/evaluation.json`."""
-    out: dict[str, dict[str, dict[str, float]]] = {}
-    for entry in _experiments(show):
-        name = entry["name"]
-        metrics = (entry["data"].get("metrics") or {}).get(EVALUATION) or {}
-        if name.startswith(PREFIX) and _finished(entry) and "data" in metrics:
-            out[name[len(PREFIX):]] = feasible_success(metrics["data"])
-    return out
+    return {w: feasible_success(ev) for w, ev in world_metrics(show, EVALUATION).items()}
 
 
 def aggregate(summaries: Mapping[str, Mapping[str, Any]], worlds: Sequence[World],
