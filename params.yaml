@@ -324,9 +324,10 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   aoti: true
   compile_threads: 1
   cpu_baseline: x86-64-v3    # AOTI package ISA: x86-64[-v2|-v3|-v4] (portable) or native
-  maps_dtype: float32        # rollout maps stored as float32 (float64 arithmetic)
-  parity_tolerance_rad: 1.0e-5            # float32 maps vs the float64 planner: 1/38 of an encoder count (2^14 / rev)
-  parity_velocity_tolerance_rad_s: 1.0e-4   # measured 6.3e-6 rad / 1.9e-5 rad/s with the time scale (was 1.5e-7)
+  maps_dtype: float64        # rollout maps as stored; float32 halves them but the range guard amplifies
+                             # their rounding to 2.1e-6 rad (default world) / 1.25e-5 rad (noisy IMU) (docs/artifact.md)
+  parity_tolerance_rad: 1.0e-6            # artifact vs the float64 pipeline (issue 17's decision)
+  parity_velocity_tolerance_rad_s: 1.0e-5
   parity_chunk: 128          # rows per reference call (the planner gathers per-row rollout maps)
   parity_jobs: 2             # reference threads, each feeding its own fresh child process
   parity_pt2_every: 8        # AOTI package on every request; the .pt2 on every 8th batch too

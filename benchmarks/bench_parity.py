@@ -44,7 +44,8 @@ def _setup() -> dict[str, Any]:
     inputs = stage.load_inputs(paths)
     planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"],
                                   params).eval()
-    planner.maps = planner.maps.to(getattr(torch, params.export.maps_dtype))  # as the artifact
+    if params.export.maps_dtype != "float64":  # as the artifact
+        planner.maps = planner.maps.to(getattr(torch, params.export.maps_dtype))
     subtasks = list(planner.subtasks)
     out_dir = paths["planner"]
     manifest = artifact.read_manifest(out_dir)

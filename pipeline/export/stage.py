@@ -144,11 +144,15 @@ def main(argv: list[str] | None = None) -> int:
     inputs = load_inputs(paths)
     # The pipeline's planner (float64 maps, as train and evaluate plan) and the artifact's (its
     # maps stored as export.maps_dtype); the second is what is frozen, measured against the first.
+    # With float64 maps (the default) they are one planner, and parity against the float64
+    # pipeline is the artifact's parity itself (float32 maps: docs/artifact.md, "Rollout maps").
     planner64 = planner_from_params(
         inputs["basis"], inputs["networks"], inputs["scene"], params
     ).eval()
-    planner = copy.deepcopy(planner64)
-    planner.maps = planner64.maps.to(getattr(torch, ep.maps_dtype))
+    planner = planner64
+    if ep.maps_dtype != "float64":
+        planner = copy.deepcopy(planner64)
+        planner.maps = planner64.maps.to(getattr(torch, ep.maps_dtype))
     subtasks = list(planner.subtasks)
     log.info(
         "planner: %d subtasks, %d samples at %.0f Hz",
@@ -213,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     dt = 1.0 / planner.rate_hz
     safe = SafePlanner(planner, env, dt).eval()
-    safe64 = SafePlanner(planner64, env, dt).eval()
+    safe64 = safe if planner is planner64 else SafePlanner(planner64, env, dt).eval()
     timing["envelope_s"] = time.perf_counter() - t0
 
     final_dir = paths["planner"]
@@ -290,7 +294,7 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
         safe, batches, out_dir / artifact.PT2_FILE,
         out_dir / artifact.AOTI_FILE if ep.aoti else None,
         jobs=ep.parity_jobs, pt2_sample_every=ep.parity_pt2_every, progress=_ticks_progress,
-        float64=safe64,
+        float64=None if safe64 is safe else safe64,
     )
     parity = checked.result
     timing["parity_s"] = time.perf_counter() - t3
@@ -310,17 +314,20 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             checked.pt2.max_abs_q_rad,
             checked.pt2.max_abs_qd_rad_s,
         )
-    assert checked.maps is not None
-    maps_parity = checked.maps.as_dict()
-    log.info(
-        "%s maps vs float64 on %d accepted requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, "
-        "%d status differences",
-        ep.maps_dtype,
-        maps_parity["n_compared"],
-        maps_parity["max_abs_q_rad"],
-        maps_parity["max_abs_qd_rad_s"],
-        maps_parity["n_status_differ"],
-    )
+    if checked.maps is None:  # float64 maps: the reference is the float64 planner itself
+        maps_parity = {**freeze.MapsParity().as_dict(), "same_planner": True}
+    else:
+        maps_parity = {**checked.maps.as_dict(), "same_planner": False}
+    if not maps_parity["same_planner"]:
+        log.info(
+            "%s maps vs float64 on %d accepted requests: max |dq| %.3g rad, max |dqd| %.3g "
+            "rad/s, %d status differences",
+            ep.maps_dtype,
+            maps_parity["n_compared"],
+            maps_parity["max_abs_q_rad"],
+            maps_parity["max_abs_qd_rad_s"],
+            maps_parity["n_status_differ"],
+        )
     if parity.n_refused:
         log.warning(
             "%d of %d evaluation x GCA requests are refused by the envelope: %s",
@@ -364,6 +371,7 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             "passed": bool(
                 all(
                     r.max_abs_q_rad <= ep.parity_tolerance_rad
+                    and r.max_abs_qd_rad_s <= ep.parity_velocity_tolerance_rad_s
                     and r.n_valid_mismatch == 0
                     and not r.project_importable_in_child
                     for r in (parity, checked.pt2) if r is not None
@@ -398,8 +406,10 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
         raise ExportParityError(
             "; ".join(
                 f"data/planner/{name}: parity failed: max |dq| {r.max_abs_q_rad:.3g} rad "
-                f"(tolerance {ep.parity_tolerance_rad}), {r.n_valid_mismatch} status/n_valid "
-                f"mismatches, project importable in the child: {r.project_importable_in_child}"
+                f"(tolerance {ep.parity_tolerance_rad}), max |dqd| {r.max_abs_qd_rad_s:.3g} "
+                f"rad/s ({ep.parity_velocity_tolerance_rad_s}), {r.n_valid_mismatch} "
+                f"status/n_valid mismatches, project importable in the child: "
+                f"{r.project_importable_in_child}"
                 for name, r in worst
             )
         )

@@ -29,9 +29,10 @@ Rollout maps: stored without padding, optionally float32
 after the other along its last axis (subtask i: positions at columns ``map_offset[i] + j``, then
 velocities at ``map_offset[i] + n_valid[i] + j``, j < n_valid[i]), so no sample past a subtask's
 end is stored; a request gathers its columns with the sample index held at n_valid − 1. The maps
-may be stored as float32 (`maps_dtype`; the artifact's default, half the bytes to stream per plan)
-while every product and sum runs in float64: the rollout is then within ~1e-7 rad of the float64
-maps (`export` measures it against the float64 planner on every evaluation request).
+may be stored as float32 (`maps_dtype`, half the bytes to stream per plan) while every product and
+sum runs in float64: the rollout is then within ~2e-7 rad of the float64 maps unless the range
+guard binds, which amplifies that rounding (measured up to 1.25e-5 rad); so the artifact stores
+float64 by default (`export.maps_dtype`, docs/artifact.md "Rollout maps: why not float32").
 
 Adaptation: the swivel search is the default
 --------------------------------------------
@@ -961,7 +962,7 @@ def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
                         maps_dtype: torch.dtype = DTYPE) -> Planner:
     """The one way the stages (train, evaluate, export) build the planner from validated params,
     so the evaluated planner and the exported one cannot differ in their settings (`export`
-    stores the maps as float32 and measures that against this float64 planner)."""
+    freezes it; with `export.maps_dtype: float32` it measures those maps against this one)."""
     tp = params.planner
     ap = tp.adaptation
     limits = params.limits.mechanical_deg.as_array_rad() if ap.respect_limits else None

@@ -74,7 +74,7 @@ def test_cpp_reproduces_the_pipeline_planner(binary: Path, artifact: Path) -> No
             assert len(table) == n
             np.testing.assert_allclose(table[list(JOINTS)].to_numpy(), q[r, :n].numpy(),
                                        atol=tol_q, rtol=0)
-            # float32 maps in the artifact vs this float64 planner: the stated parity
+            # the artifact (export.maps_dtype maps) vs this float64 planner: the stated parity
             np.testing.assert_allclose(table[[f"{j}_vel" for j in JOINTS]].to_numpy(),
                                        qd[r, :n].numpy(), atol=tol_qd, rtol=0)
             checked += 1

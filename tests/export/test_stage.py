@@ -45,6 +45,9 @@ def test_stage_parity_report(stage_root: Path) -> None:
     report = json.loads((stage_root / "reports/export.json").read_text())
     parity = report["parity"]
     assert parity["passed"] and parity["max_abs_q_rad"] <= 1e-6
+    assert parity["max_abs_qd_rad_s"] <= 1e-5
+    maps = report["maps_vs_float64"]  # float64 maps: the artifact's planner is the pipeline's
+    assert maps["passed"] and maps["same_planner"] == (maps["maps_dtype"] == "float64")
     assert parity["project_importable_in_child"] is False
     # every evaluation position x GCA subject, each task's subtasks chained
     data = make_dataset(DATASET, repetitions=1)
