@@ -317,6 +317,32 @@ def git_revision(repo: Path) -> dict[str, Any]:
 
 
 
+def deflate_archive(path: Path) -> Path:
+    """Rewrite the zip archive at `path` with every entry deflate-compressed, in place.
+
+    ``torch.export.save`` and AOTInductor store their entries uncompressed. The rollout maps
+    (exact zeros before a kernel's response starts, smooth after), the graph's JSON and the
+    compiled library shrink by a third (68.6 -> ~46 MB on the default world). Entry names,
+    order, bytes and permissions are kept; ``torch.export.load``, ``aoti_load_package`` and the
+    C++ ``AOTIModelPackageLoader`` read deflated entries (tests load the stage's archives with
+    each). Written to a sibling and renamed, so a failure leaves the original whole.
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + ".deflate-tmp")
+    try:
+        with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED,
+                                                           compresslevel=6) as dst:
+            for info in src.infolist():
+                entry = zipfile.ZipInfo(info.filename, info.date_time)
+                entry.compress_type = zipfile.ZIP_DEFLATED
+                entry.external_attr = info.external_attr
+                dst.writestr(entry, src.read(info.filename))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def write_artifact_files(out_dir: Path, manifest: dict[str, Any]) -> dict[str, Any]:
     """Hash the artifact files, write ``manifest.json`` and ``SHA256SUMS``; return the manifest.
 

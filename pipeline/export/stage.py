@@ -243,6 +243,7 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
     t1 = time.perf_counter()
     program = freeze.export_program(safe, dynamic_batch=True, max_batch=ep.max_batch)
     torch.export.save(program, out_dir / artifact.PT2_FILE)
+    freeze.deflate_archive(out_dir / artifact.PT2_FILE)
     timing["torch_export_s"] = time.perf_counter() - t1
 
     manifest = build_manifest(root, paths, params, planner, env, inputs, subtasks)
@@ -259,6 +260,7 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             ep.compile_threads,
             manifest["cpu_baseline"],
         )
+        freeze.deflate_archive(out_dir / artifact.AOTI_FILE)
         timing["aoti_compile_s"] = time.perf_counter() - t2
         heap_buffers = freeze.aoti_heap_buffers(out_dir / artifact.AOTI_FILE)
         log.info(
@@ -553,6 +555,8 @@ def build_manifest(
             "acceleration": "central differences of qd on the grid (one-sided at the ends)",
         },
         "maps_dtype": params.export.maps_dtype,
+        "archive_compression": "zip deflate on every entry (torch.export.load, "
+        "aoti_load_package and AOTIModelPackageLoader read it)",
         "batch": {
             artifact.PT2_FILE: f"dynamic, 1..{params.export.max_batch}",
             artifact.AOTI_FILE: "1",

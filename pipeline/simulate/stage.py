@@ -24,6 +24,7 @@ from joblib import Parallel, delayed
 
 from pipeline.core.atomic import atomic_dir, atomic_write_text
 from pipeline.core.compute import parallel_backend, worker_path
+from pipeline.core.errors import ParamsError
 from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import Params, load_params, stage_sections
 from pipeline.core.readonly import read_only
@@ -192,11 +193,31 @@ def _simulate_into(
     return stats_rows, formats, samples
 
 
+def check_workspace_within_reach(params: Params) -> None:
+    """`ParamsError` when the protocol places wrist targets beyond the volunteer's reach.
+
+    ``protocol.workspace.distance_m`` bounds the shoulder-wrist distance of every object's
+    wrist target; no posture puts the wrist farther than upper arm + forearm (eFE = 0, the
+    NESM's own limit). Checked here, before any trial is simulated: otherwise the motor model
+    refuses the first such trial minutes later (`MotorModelError`). A necessary condition only:
+    a target inside the reach may still need a posture outside the joint ranges, which the
+    motor model reports for that trial.
+    """
+    reach = params.subject.upper_arm_m + params.subject.forearm_m
+    far = params.protocol.workspace.distance_m.hi
+    if far >= reach:
+        raise ParamsError(
+            f"protocol.workspace.distance_m.hi = {far} m puts wrist targets at or beyond the "
+            f"volunteer's reach (subject.upper_arm_m + subject.forearm_m = {reach:.3f} m); "
+            f"place the objects within it, e.g. hi <= {0.9 * reach:.2f} m (0.9 x the reach)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline simulate", description=__doc__)
     parser.add_argument("--params", default="params.yaml")
     args = parser.parse_args(argv)
     params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    check_workspace_within_reach(params)
     paths = params.paths
     setup_stage_logging(STAGE, paths["reports"] / "logs")
     final: Path = paths["sim"]

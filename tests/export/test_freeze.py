@@ -60,3 +60,45 @@ def test_the_input_check_condition_is_the_one_torch_generates() -> None:
     from torch._inductor.codegen.cpp_wrapper_cpu_array_ref import CppWrapperCpuArrayRef
 
     assert issubclass(freeze._checked_wrapper_class(), CppWrapperCpuArrayRef)
+
+
+def test_deflated_archive_keeps_every_entry_and_loads_the_same_program(tmp_path: Path) -> None:
+    import zipfile
+
+    import torch
+
+    class Affine(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            # Mostly zeros then a smooth ramp, like the rollout maps: deflate has work to do.
+            self.register_buffer("w", torch.cat([torch.zeros(4000), torch.linspace(0, 1, 4000)]))
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return x * self.w
+
+    x = torch.randn(8000, dtype=torch.float32)
+    path = tmp_path / "p.pt2"
+    torch.export.save(torch.export.export(Affine(), (x,)), path)
+    with zipfile.ZipFile(path) as z:
+        before = [(i.filename, z.read(i.filename)) for i in z.infolist()]
+    size = path.stat().st_size
+    freeze.deflate_archive(path)
+    with zipfile.ZipFile(path) as z:
+        infos = z.infolist()
+        assert [(i.filename, z.read(i.filename)) for i in infos] == before
+        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in infos)
+    assert path.stat().st_size < 0.8 * size
+    assert not list(tmp_path.glob("*.deflate-tmp"))
+    got = torch.export.load(path).module()(x)
+    assert torch.equal(got, x * Affine().w)
+
+
+def test_a_failed_deflate_leaves_the_archive_whole(tmp_path: Path) -> None:
+    path = tmp_path / "broken.pt2"
+    import zipfile
+
+    path.write_bytes(b"not a zip archive")
+    with pytest.raises(zipfile.BadZipFile):
+        freeze.deflate_archive(path)
+    assert path.read_bytes() == b"not a zip archive"
+    assert not list(tmp_path.glob("*.deflate-tmp"))

@@ -204,6 +204,30 @@ def test_malformed_params_fail_before_work(tmp_path: Path) -> None:
     assert not (tmp_path / "raw").exists()
 
 
+@pytest.mark.parametrize(("hi", "fails"), [(0.53, True), (0.60, True), (0.52, False)])
+def test_a_workspace_beyond_the_volunteers_reach_fails_before_work(tmp_path: Path, hi: float,
+                                                                   fails: bool) -> None:
+    """The small volunteer (0.28 + 0.25 = 0.53 m) with targets up to 0.53 m: refused before a
+    trial is simulated (the motor model used to refuse its first trial minutes later)."""
+    from pipeline.core.errors import ParamsError
+    from pipeline.core.params import load_params, stage_sections
+
+    raw = yaml.safe_load((ROOT / "params.yaml").read_text())
+    raw["subject"].update({"upper_arm_m": 0.28, "forearm_m": 0.25})
+    raw["protocol"]["workspace"]["distance_m"]["hi"] = hi
+    raw["paths"].update({"sim": str(tmp_path / "raw"), "recordings": str(tmp_path / "raw"),
+                         "reports": str(tmp_path / "reports")})
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    params = load_params(path, stage_sections(simulate.PARAMS, simulate.SECTIONS))
+    if not fails:
+        simulate.check_workspace_within_reach(params)
+        return
+    with pytest.raises(ParamsError, match=r"protocol\.workspace\.distance_m\.hi.*0\.48"):
+        simulate.main(["--params", str(path)])
+    assert not (tmp_path / "raw").exists()
+
+
 def test_rerun_recording_opens_on_each_trial_with_its_urdf_arm(run_twice) -> None:
     _, _, reports = run_twice
     rrd = reports / "rerun" / "simulate.rrd"
