@@ -152,7 +152,7 @@ def run() -> dict:
         "python_aoti_us_median": aoti_us,
         "cpp_aoti_us_median": cpp_us,
         "target_python_us": 100.0,  # met, if at all, by the AOTI package called from Python
-        "target_cpp_us": 50.0,  # C++ median (float32 maps; issue 17)
+        "target_cpp_us": 50.0,  # C++ median (issue 17)
         # The rollout alone reads this many bytes per plan; streaming them once through the best
         # GEMV here (MKL) takes `rollout_stream_floor_us`, whatever the rest of the plan costs.
         "rollout_map_bytes": rows * cols * maps_dtype.itemsize,

@@ -413,7 +413,7 @@ def maps_parity(
     inputs: Sequence[torch.Tensor],
     chunk: int = 128,
 ) -> dict[str, Any]:
-    """The artifact's planner (maps stored as float32) against the float64 one, in process.
+    """The artifact's planner (maps stored as `export.maps_dtype`) against the float64 one.
 
     Values are compared on the samples below n_valid of rows both accept; rows whose status
     differs (a check sitting within rounding of its limit) are counted, not compared.

@@ -40,7 +40,7 @@ class ExportParams(Section):
     cpu_baseline: Literal["x86-64", "x86-64-v2", "x86-64-v3", "x86-64-v4", "native"] = (
         "x86-64-v3")
     # Storage of the rollout maps in the artifact (arithmetic is float64 either way).
-    maps_dtype: Literal["float32", "float64"] = "float32"
+    maps_dtype: Literal["float32", "float64"] = "float64"
     # Parity against the in-process planner (fresh process, another directory), and of the
     # artifact's maps against the float64 planner [rad, rad/s].
     parity_tolerance_rad: float = Field(default=1e-6, gt=0.0, le=1e-3)
