@@ -144,10 +144,13 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
         table[stage] = entry
     ran = sorted({(r["factor"], r["stage"]) for r in rows})
-    wanted = {(k, st) for k in factors() for st in STAGES}
+    # Complete means every size issue 18 asks for (SIZES), not only those this run was asked
+    # to measure (EXO_LBD_SCALE_FACTORS): a 1x/4x run is reported as incomplete.
+    wanted = {(k, st) for k in SIZES for st in STAGES}
     missing = sorted(wanted - set(ran))
     return {
         "complete": not missing,
+        "requested_factors": sorted(factors()),
         "not_run": [f"{k}x {st}" for k, st in missing],
         "sizes": {f"{k}x": {"trials": BASE_TRIALS * k, "subjects": s, "repetitions": n}
                   for k, (s, n) in SIZES.items()},
