@@ -217,7 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     dt = 1.0 / planner.rate_hz
     safe = SafePlanner(planner, env, dt).eval()
-    safe64 = safe if planner is planner64 else SafePlanner(planner64, env, dt).eval()
+    # float64 maps: the artifact's planner is the float64 one, so there is nothing to compare.
+    safe64 = None if planner is planner64 else SafePlanner(planner64, env, dt).eval()
     timing["envelope_s"] = time.perf_counter() - t0
 
     final_dir = paths["planner"]
@@ -233,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePlanner,
-                      safe64: SafePlanner, env: Envelope, inputs: dict, subtasks: list[str],
+                      safe64: SafePlanner | None, env: Envelope, inputs: dict, subtasks: list[str],
                       rest_q: np.ndarray, gca_arms: np.ndarray, timing: dict[str, float], t0: float
                       ) -> dict[str, Any]:
     """Freeze `safe` into the empty folder `out_dir`, load it back with the checked loader, run
@@ -296,7 +297,7 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
         safe, batches, out_dir / artifact.PT2_FILE,
         out_dir / artifact.AOTI_FILE if ep.aoti else None,
         jobs=ep.parity_jobs, pt2_sample_every=ep.parity_pt2_every, progress=_ticks_progress,
-        float64=None if safe64 is safe else safe64,
+        float64=safe64,
     )
     parity = checked.result
     timing["parity_s"] = time.perf_counter() - t3
@@ -320,7 +321,6 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
         maps_parity = {**freeze.MapsParity().as_dict(), "same_planner": True}
     else:
         maps_parity = {**checked.maps.as_dict(), "same_planner": False}
-    if not maps_parity["same_planner"]:
         log.info(
             "%s maps vs float64 on %d accepted requests: max |dq| %.3g rad, max |dqd| %.3g "
             "rad/s, %d status differences",
