@@ -121,6 +121,12 @@ protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base 
     azimuth_deg: {lo: -18.0, hi: 18.0}   # lateral-near corner: Kim's optimum needs sFE > 0
     eval_margin_m: 0.01
     eval_margin_deg: 2.0
+    # Objects only where the volunteer and every gca arm can bring the scored hand axis
+    # (1-1, 2-1 palm normal; 3-1, 3-2 thumb side) within orientation_deg of +y_B inside the
+    # joint ranges: eq. 36's pi/12 less 1 deg (Figure 9: the workspace reached in the tasks)
+    orientation_feasible: true
+    orientation_deg: 14.0
+    feasibility_swivel_grid: 360
   train_counts: {drink: 41, pour: 15, shap: 25}
   eval_counts: {drink: 238, pour: 75, shap: 125}
   tracker_to_base:           # p_base = R(rpy) p_tracker + t

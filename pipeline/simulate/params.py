@@ -130,6 +130,12 @@ class Workspace(Section):
     azimuth_deg: Range
     eval_margin_m: float = Field(ge=0.0, le=0.05)  # eval targets stay this far inside the fan
     eval_margin_deg: float = Field(ge=0.0, le=10.0)
+    # Keep only positions where the volunteer and every GCA arm can bring the scored hand axis
+    # within `orientation_deg` of its target inside the joint ranges
+    # (`scene.OrientationFeasibility`); default eq. 36's pi/12 less 1 deg.
+    orientation_feasible: bool = True
+    orientation_deg: float = Field(default=14.0, gt=0.0, le=90.0)
+    feasibility_swivel_grid: int = Field(default=360, ge=36, le=7200)
 
 
 class GraspOffsets(Section):

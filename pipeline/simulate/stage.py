@@ -212,6 +212,41 @@ def check_workspace_within_reach(params: Params) -> None:
             f"place the objects within it, e.g. hi <= {0.9 * reach:.2f} m (0.9 x the reach)")
 
 
+def workspace_feasibility(params: Params) -> sc.OrientationFeasibility | None:
+    """The protocol's orientation feasibility (None when ``workspace.orientation_feasible`` is
+    off): the volunteer's arm and every GCA arm, inside mechanical and physiological ranges."""
+    w = params.protocol.workspace
+    if not w.orientation_feasible:
+        return None
+    gca = sc.gca_subjects(params.protocol)[["upper_arm_m", "forearm_m"]].to_numpy(float)
+    arms = np.unique(np.vstack([[params.subject.upper_arm_m, params.subject.forearm_m], gca]),
+                     axis=0)
+    limits = combined_limits(params.limits.mechanical_deg.as_array_rad(),
+                             params.limits.physiological_deg.as_array_rad())
+    return sc.OrientationFeasibility(arms=arms, limits_rad=limits,
+                                     threshold_rad=float(np.deg2rad(w.orientation_deg)),
+                                     n_gamma=w.feasibility_swivel_grid)
+
+
+def workspace_summary(params: Params, feasibility: sc.OrientationFeasibility | None,
+                      train: pd.DataFrame) -> dict[str, Any]:
+    """What the orientation feasibility keeps of the declared sector, for simulate.json."""
+    requested = params.protocol.train_counts
+    counts = train.groupby("task").size()
+    out: dict[str, Any] = {
+        "orientation_feasible": feasibility is not None,
+        "train_positions": {t: int(counts.get(t, 0)) for t in ("drink", "pour", "shap")},
+        "train_positions_requested": {t: getattr(requested, t) for t in ("drink", "pour", "shap")},
+    }
+    if feasibility is not None:
+        out["orientation_deg"] = params.protocol.workspace.orientation_deg
+        out["arms"] = len(feasibility.arms)
+        out["sector_feasible_share"] = {
+            t: round(v, 4)
+            for t, v in sc.sector_feasible_share(params.protocol, feasibility, params.seed).items()}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipeline simulate", description=__doc__)
     parser.add_argument("--params", default="params.yaml")
@@ -222,8 +257,11 @@ def main(argv: list[str] | None = None) -> int:
     setup_stage_logging(STAGE, paths["reports"] / "logs")
     final: Path = paths["sim"]
 
-    train = sc.train_positions(params.protocol, params.seed)
-    evaluation = sc.eval_positions(params.protocol, params.seed)
+    feasibility = workspace_feasibility(params)
+    train = sc.train_positions(params.protocol, params.seed, feasibility)
+    evaluation = sc.eval_positions(params.protocol, params.seed, feasibility)
+    workspace = workspace_summary(params, feasibility, train)
+    log.info("workspace: %s", workspace)
     specs, manifest = trial_specs(params, train)
     log.info(
         "simulating %d trials (%s) into %s",
@@ -247,6 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         "duplicated": int(stats["duplicated"].sum()),
         "drop_rate": float(stats["dropped"].sum() / stats["nominal"].sum()),
         "magnetic_disturbances": int(stats["disturbances"].sum()),
+        "workspace": workspace,
         "duration_s": {
             "mean": float(stats["duration_s"].mean()),
             "min": float(stats["duration_s"].min()),
