@@ -126,7 +126,7 @@ protocol:                    # scene and protocol (paper 2.6.1, Figure 9); base 
     # joint ranges: eq. 36's pi/12 less 1 deg (Figure 9: the workspace reached in the tasks)
     orientation_feasible: true
     orientation_deg: 14.0
-    feasibility_swivel_grid: 360
+    feasibility_swivel_grid: 180   # 2 deg steps; a grid only overestimates the error: kept = feasible
   train_counts: {drink: 41, pour: 15, shap: 25}
   eval_counts: {drink: 238, pour: 75, shap: 125}
   tracker_to_base:           # p_base = R(rpy) p_tracker + t

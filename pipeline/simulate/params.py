@@ -135,7 +135,7 @@ class Workspace(Section):
     # (`scene.OrientationFeasibility`); default eq. 36's pi/12 less 1 deg.
     orientation_feasible: bool = True
     orientation_deg: float = Field(default=14.0, gt=0.0, le=90.0)
-    feasibility_swivel_grid: int = Field(default=360, ge=36, le=7200)
+    feasibility_swivel_grid: int = Field(default=180, ge=36, le=7200)
 
 
 class GraspOffsets(Section):

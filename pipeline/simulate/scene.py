@@ -117,7 +117,7 @@ class OrientationFeasibility:
     arms: np.ndarray
     limits_rad: np.ndarray
     threshold_rad: float
-    n_gamma: int = 360
+    n_gamma: int = 180
 
     def subtasks(self, task: str) -> list[tuple[str, str, str]]:
         """``(subtask id, object, hand axis)`` of `task`'s scored subtasks with a fixed
