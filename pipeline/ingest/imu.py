@@ -9,9 +9,10 @@ Steps (batched over samples, rotations with `scipy.spatial.transform.Rotation`):
 
 1. Sensor-to-segment alignment. The forearm axis in the hand sensor's frame, ``a_h``: first the
    principal direction of the relative angular velocity ``ω_h - R_rel^T ω_f = wPS_dot a_h``
-   (``R_rel = R_f^-1 R_h``, sign from the nominal mounting), then refined by Wahba's problem on
-   the whole trial (hand angular velocity and "up" in the hand segment frame, from the NESM and
-   the current wPS, against the sensor's). The forearm sensor's mounting comes from its gyro
+   (``R_rel = R_f^-1 R_h``, sign from the nominal mounting), then refined on the whole trial:
+   the axis whose wPS minimises Wahba's loss (hand angular velocity and "up" in the hand segment
+   frame, from the NESM and that wPS, against the sensor's), by Nelder-Mead over its two tilt
+   angles (`minimise_on_sphere`). The forearm sensor's mounting comes from its gyro
    against the forearm angular velocity the NESM joints imply. The mounting's twist about the
    axis is not observable from motion: it comes from the initial still pose, where wPS is known
    (the calibration pose: palm down on the table, eq. 24 on the NESM joints).
@@ -30,10 +31,12 @@ Steps (batched over samples, rotations with `scipy.spatial.transform.Rotation`):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from scipy.optimize import minimize
 from scipy.spatial.transform import Rotation
 
 from pipeline.ingest.errors import ImuAlignmentError
@@ -289,6 +292,27 @@ def forearm_mount(omega_segment: np.ndarray, gyro: np.ndarray) -> Rotation:
     return rot
 
 
+def minimise_on_sphere(loss: Callable[[np.ndarray], float], start: np.ndarray,
+                       step_rad: float = 0.02, tol_rad: float = 1e-6,
+                       max_evals: int = 400) -> np.ndarray:
+    """The unit vector (3,) near `start` minimising `loss` (Nelder-Mead over the two tangent
+    coordinates of a gnomonic chart at `start`; `step_rad` sizes the first simplex)."""
+    a0 = np.asarray(start, float) / np.linalg.norm(start)
+    u = np.cross(a0, [1.0, 0.0, 0.0] if abs(a0[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a0, u)
+
+    def point(x: np.ndarray) -> np.ndarray:
+        p = a0 + x[0] * u + x[1] * v
+        return p / np.linalg.norm(p)
+
+    simplex = np.array([[0.0, 0.0], [step_rad, 0.0], [0.0, step_rad]])
+    sol = minimize(lambda x: loss(point(x)), np.zeros(2), method="Nelder-Mead",
+                   options={"initial_simplex": simplex, "xatol": tol_rad, "fatol": 0.0,
+                            "maxfev": max_evals})
+    return point(sol.x)
+
+
 def _rot_z(angle: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """Rotate vectors (T, 3) about e_z by `angle` (T,) [rad]."""
     c, s = np.cos(angle), np.sin(angle)
@@ -385,30 +409,42 @@ def prono_supination(
     forearm_m = forearm_segment.as_matrix()
     up_hand_sensor = hand_world[:, 2, :]  # W_h^T e_z: "up" in the hand sensor, heading-free
     up_forearm_seg = forearm_m[:, 2, :]  # F^T e_z
-    for _ in range(5):
-        twist, psi, weight = hand_heading_and_twist(forearm_m, hand_world, axis_h)
-        if np.mean(weight[still]) < 0.2:
-            raise ImuAlignmentError("forearm near vertical in the still pose: the hand IMU's "
-                                    "heading cannot be referenced")
+
+    def raw_wps(axis_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw wPS (T,) for a hand-sensor axis, and the heading weight (T,)."""
+        twist, _psi, weight = hand_heading_and_twist(forearm_m, hand_world, axis_h)
         # Sensor-to-segment alignment, last step: the mounting's twist from the calibration pose.
         mount_twist = np.angle(np.mean(np.exp(1j * (twist[still] - wps_still))))
         raw = np.unwrap(twist - mount_twist)
         raw += 2 * np.pi * np.round((wps_still - np.mean(raw[still])) / (2 * np.pi))
-        # Refine the hand sensor's tilt on the whole motion: in the hand segment frame its
-        # angular velocity is Rot(z, wPS)^T ω_F + wPS_dot e_z (Wahba's problem). A constant
-        # error of wPS only turns the solution about e_z, which leaves the axis unchanged.
-        # Gravity adds the directions a planar motion leaves out: "up" in the hand segment frame
-        # (from the NESM and wPS) against "up" in the hand sensor frame.
-        rate_now = gyro_hand @ axis_h - gyro_forearm @ axis_f
+        return raw, weight
+
+    def wahba_residual(axis_h: np.ndarray) -> float:
+        """Wahba's loss of the best hand mounting given the axis: in the hand segment frame
+        the hand's angular velocity is Rot(z, wPS)^T ω_F + wPS_dot e_z, and "up" is
+        Rot(z, wPS)^T F^T e_z (gravity adds the directions a planar motion leaves out); both
+        against what the hand sensor reads. A constant error of wPS only turns the mounting
+        about e_z, which leaves the loss unchanged."""
+        raw, _ = raw_wps(axis_h)
         omega_hand_seg = _rot_z(-raw, omega_forearm_segment)
-        omega_hand_seg[:, 2] += rate_now
+        omega_hand_seg[:, 2] += gyro_hand @ axis_h - gyro_forearm @ axis_f
         up_hand_seg = _rot_z(-raw, up_forearm_seg)
-        mount_h, _ = Rotation.align_vectors(np.vstack([omega_hand_seg, up_hand_seg]),
-                                            np.vstack([gyro_hand, up_hand_sensor]))
-        axis_new = mount_h.inv().apply([0.0, 0.0, 1.0])
-        if np.arccos(np.clip(axis_new @ axis_h, -1.0, 1.0)) < 1e-4:
-            break
-        axis_h = axis_new
+        _, loss = Rotation.align_vectors(np.vstack([omega_hand_seg, up_hand_seg]),
+                                         np.vstack([gyro_hand, up_hand_sensor]))
+        return float(loss)
+
+    _, weight = raw_wps(axis_h)
+    if np.mean(weight[still]) < 0.2:
+        raise ImuAlignmentError("forearm near vertical in the still pose: the hand IMU's "
+                                "heading cannot be referenced")
+    # Refine the axis on the whole motion: the one whose wPS makes the hand sensor's readings
+    # most consistent with the NESM (Wahba's loss, minimised over the axis's two tilt angles).
+    # The alternating refinement this replaces (axis -> wPS -> best mounting -> axis) creeps at
+    # 2-3 % per step where wPS moves little (the SHAP task): five steps left the axis 9-12 deg
+    # off and wPS off by up to 4 deg, posture-correlated.
+    axis_h = minimise_on_sphere(wahba_residual, axis_h, step_rad=0.02, tol_rad=1e-6)
+    raw, weight = raw_wps(axis_h)
+    _, psi, _ = hand_heading_and_twist(forearm_m, hand_world, axis_h)
     rate = gyro_hand @ axis_h - gyro_forearm @ axis_f
     # The angle is as good as the heading reference: a steep forearm weakens it.
     angle_std = noise.angle_meas_std / np.maximum(weight, 0.1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -30,7 +31,8 @@ def test_twist_recovers_the_twist_of_swing_times_twist(angle, swing, axis):
 
 
 def _synthetic_trial(seed: int, duration: float = 20.0, rate: float = 100.0,
-                     heading_drift_deg_min: float = 3.0, jump_deg: float = 0.0):
+                     heading_drift_deg_min: float = 3.0, jump_deg: float = 0.0,
+                     wps_amplitude: float = 1.0, heading_offset_deg: float = 0.0):
     """Two IMUs on a moving arm (NESM joints + wPS), mounted with unknown small rotations."""
     rng = np.random.default_rng(seed)
     t = np.arange(0.0, duration, 1.0 / rate)
@@ -39,7 +41,7 @@ def _synthetic_trial(seed: int, duration: float = 20.0, rate: float = 100.0,
     q[:, 0] = -0.3 - 0.3 * np.sin(np.pi * move)
     q[:, 1] = -0.4 - 0.6 * np.sin(2 * np.pi * move) ** 2
     q[:, 3] = 0.6 + 0.8 * np.sin(3 * np.pi * move) ** 2
-    q[:, 4] = -1.2 + 1.0 * np.sin(4 * np.pi * move) ** 2  # wPS
+    q[:, 4] = -1.2 + wps_amplitude * np.sin(4 * np.pi * move) ** 2  # wPS
     r04 = Rotation.from_matrix(link_rotations(q)[3])
     r05 = Rotation.from_matrix(link_rotations(q)[4] @ HAND_AT_ZERO)
     forearm_seg = r04 * Rotation.from_matrix(HAND_AT_ZERO)  # hand frame at wPS = 0
@@ -48,7 +50,8 @@ def _synthetic_trial(seed: int, duration: float = 20.0, rate: float = 100.0,
     heading = np.deg2rad(heading_drift_deg_min) * t / 60.0
     burst = np.where((t > 8) & (t < 10), np.deg2rad(jump_deg) * np.exp(-(t - 8) / 0.5), 0.0)
     world_f = Rotation.from_rotvec(np.outer(heading, [0, 0, 1]))
-    world_h = Rotation.from_rotvec(np.outer(1.3 * heading + burst, [0, 0, 1]))
+    world_h = Rotation.from_rotvec(
+        np.outer(1.3 * heading + burst + np.deg2rad(heading_offset_deg), [0, 0, 1]))
     sens_f = world_f * forearm_seg * mount_f
     sens_h = world_h * r05 * mount_h
     noise = Rotation.from_rotvec(rng.normal(0, np.deg2rad(0.5), (t.size, 3)))
@@ -87,6 +90,29 @@ def test_prono_supination_tracks_truth_and_smoothing_helps():
     assert _rmse(res.filtered, truth) < raw
     # The axis comes from the data, not from the (deliberately off) nominal.
     assert np.rad2deg(np.arccos(min(1.0, res.axis_hand_sensor @ d["true_axis"]))) < 1.0
+
+
+@given(seed=st.integers(0, 10_000))
+@settings(max_examples=8, deadline=None)
+def test_axis_is_found_where_wps_moves_little(seed):
+    """The SHAP task turns the hand by ~40 deg while the forearm sweeps: the relative angular
+    velocity then carries forearm motion (the two IMUs' headings differ, so R_f^-1 R_h is not
+    the forearm-to-hand rotation) comparable to wPS, and its principal direction misses the
+    axis by degrees. Minimising Wahba's loss over
+    the axis recovers it (the alternating refinement this replaced stopped ~10 deg off)."""
+    d = _synthetic_trial(seed, wps_amplitude=0.3, heading_offset_deg=60.0)
+    res = _run(d)
+    truth = d["q"][:, 4]
+    assert np.rad2deg(np.arccos(min(1.0, res.axis_hand_sensor @ d["true_axis"]))) < 1.0
+    assert np.rad2deg(_rmse(res.smoothed, truth)) < 0.5
+
+
+def test_minimise_on_sphere_finds_the_closed_form_minimiser():
+    target = np.array([0.1, -0.05, 1.0]) / np.linalg.norm([0.1, -0.05, 1.0])
+    found = imu.minimise_on_sphere(lambda p: -float(p @ target), np.array([0.0, 0.0, 1.0]),
+                                   tol_rad=1e-9)
+    assert np.linalg.norm(found) == pytest.approx(1.0)
+    assert np.rad2deg(np.arccos(min(1.0, found @ target))) < 1e-3
 
 
 def test_heading_jump_of_the_hand_imu_does_not_reach_wps():
