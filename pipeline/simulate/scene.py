@@ -14,8 +14,8 @@ eFE <= 120 deg needs d >= 2 * 0.38 m * sin(30 deg) = 0.38 m for the 0.38/0.38 ar
 * With an `OrientationFeasibility` (``workspace.orientation_feasible``, the default) both keep
   only the part of the sector where the task can be done as the paper scores it: at every scored
   subtask with a fixed hand orientation (1-1, 2-1: palm normal; 3-1, 3-2: thumb side to +y_B,
-  eqs 29-30), for every arm the world is evaluated on, some posture inside the mechanical and
-  physiological ranges brings the axis within the threshold (less a margin). Figure 9's
+  eqs 29-30), for the volunteer and every GCA-sim arm, some posture inside the mechanical and
+  physiological ranges brings the axis within ``workspace.orientation_deg`` (pi/12 less 1 deg). Figure 9's
   workspace is "the workspace reached during the assistive tasks"; a lab places objects where
   the device can do the task, and the paper's DMP succeeds at all of its positions. Without it,
   the sector's medial part (a palm normal on +y_B needs the forearm near the x-z plane, and the
@@ -104,8 +104,8 @@ class OrientationFeasibility:
     Attributes
     ----------
     arms : (A, 2) [m]
-        Upper arm and forearm lengths of every arm the positions must suit (the volunteer, the
-        CA subject, the GCA-sim grid).
+        Upper arm and forearm lengths of every arm the positions must suit (the volunteer and
+        the GCA-sim grid, which holds the default CA subject).
     limits_rad : (5, 2)
         Ranges the posture must stay in (mechanical and physiological, intersected).
     threshold_rad : float
