@@ -76,6 +76,7 @@ def test_clean_dataset_is_ingested_whole_and_scored(dataset: Path, monkeypatch) 
     assert abs(metrics["messages"]["dropped"] - sim["dropped"]) <= 0.05 * sim["dropped"] + 3
     rmse = metrics["wps_rmse_deg"]
     assert rmse["smoothed"] < 1.0 and rmse["smoothed"] < rmse["raw"]
+    assert rmse["smoothed_over_raw"] <= 0.5  # issue 16's target: the filter halves the error
     assert metrics["clock"]["alignment_error_ms"]["max"] < 10.0
     interim = dataset / "data/interim"
     info = json.loads((interim / "meta/info.json").read_text())
