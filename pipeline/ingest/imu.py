@@ -410,14 +410,14 @@ def prono_supination(
     up_hand_sensor = hand_world[:, 2, :]  # W_h^T e_z: "up" in the hand sensor, heading-free
     up_forearm_seg = forearm_m[:, 2, :]  # F^T e_z
 
-    def raw_wps(axis_h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Raw wPS (T,) for a hand-sensor axis, and the heading weight (T,)."""
-        twist, _psi, weight = hand_heading_and_twist(forearm_m, hand_world, axis_h)
+    def raw_wps(axis_h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Raw wPS (T,) for a hand-sensor axis, the heading offset ψ (T,) and its weight (T,)."""
+        twist, psi, weight = hand_heading_and_twist(forearm_m, hand_world, axis_h)
         # Sensor-to-segment alignment, last step: the mounting's twist from the calibration pose.
         mount_twist = np.angle(np.mean(np.exp(1j * (twist[still] - wps_still))))
         raw = np.unwrap(twist - mount_twist)
         raw += 2 * np.pi * np.round((wps_still - np.mean(raw[still])) / (2 * np.pi))
-        return raw, weight
+        return raw, psi, weight
 
     def wahba_residual(axis_h: np.ndarray) -> float:
         """Wahba's loss of the best hand mounting given the axis: in the hand segment frame
@@ -425,7 +425,7 @@ def prono_supination(
         Rot(z, wPS)^T F^T e_z (gravity adds the directions a planar motion leaves out); both
         against what the hand sensor reads. A constant error of wPS only turns the mounting
         about e_z, which leaves the loss unchanged."""
-        raw, _ = raw_wps(axis_h)
+        raw, _, _ = raw_wps(axis_h)
         omega_hand_seg = _rot_z(-raw, omega_forearm_segment)
         omega_hand_seg[:, 2] += gyro_hand @ axis_h - gyro_forearm @ axis_f
         up_hand_seg = _rot_z(-raw, up_forearm_seg)
@@ -433,7 +433,7 @@ def prono_supination(
                                          np.vstack([gyro_hand, up_hand_sensor]))
         return float(loss)
 
-    _, weight = raw_wps(axis_h)
+    _, _, weight = raw_wps(axis_h)
     if np.mean(weight[still]) < 0.2:
         raise ImuAlignmentError("forearm near vertical in the still pose: the hand IMU's "
                                 "heading cannot be referenced")
@@ -443,8 +443,7 @@ def prono_supination(
     # 2-3 % per step where wPS moves little (the SHAP task): five steps left the axis 9-12 deg
     # off and wPS off by up to 4 deg, posture-correlated.
     axis_h = minimise_on_sphere(wahba_residual, axis_h, step_rad=0.02, tol_rad=1e-6)
-    raw, weight = raw_wps(axis_h)
-    _, psi, _ = hand_heading_and_twist(forearm_m, hand_world, axis_h)
+    raw, psi, weight = raw_wps(axis_h)
     rate = gyro_hand @ axis_h - gyro_forearm @ axis_f
     # The angle is as good as the heading reference: a steep forearm weakens it.
     angle_std = noise.angle_meas_std / np.maximum(weight, 0.1)

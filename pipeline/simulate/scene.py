@@ -15,11 +15,12 @@ eFE <= 120 deg needs d >= 2 * 0.38 m * sin(30 deg) = 0.38 m for the 0.38/0.38 ar
   only the part of the sector where the task can be done as the paper scores it: at every scored
   subtask with a fixed hand orientation (1-1, 2-1: palm normal; 3-1, 3-2: thumb side to +y_B,
   eqs 29-30), for the volunteer and every GCA-sim arm, some posture inside the mechanical and
-  physiological ranges brings the axis within ``workspace.orientation_deg`` (pi/12 less 1 deg). Figure 9's
-  workspace is "the workspace reached during the assistive tasks"; a lab places objects where
-  the device can do the task, and the paper's DMP succeeds at all of its positions. Without it,
-  the sector's medial part (a palm normal on +y_B needs the forearm near the x-z plane, and the
-  NESM has no shoulder adduction) asks for grasps no in-range posture can make.
+  physiological ranges brings the axis within ``workspace.orientation_deg`` (pi/12 less 1 deg).
+  Figure 9's workspace is "the workspace reached during the assistive tasks"; a lab places
+  objects where the device can do the task, and the paper's DMP succeeds at all of its
+  positions. Without it, the sector's medial part (a palm normal on +y_B needs the forearm near
+  the x-z plane, and the NESM has no shoulder adduction) asks for grasps no in-range posture can
+  make.
 """
 
 from __future__ import annotations
