@@ -282,14 +282,63 @@ def _stack(items: list[Any], axis: int) -> Any:
     return np.stack(items, axis=axis)
 
 
+# ----------------------------------------------------------------- structural-zero arithmetic
+#
+# The chain's parameters and kinematics have many entries that are exactly zero whatever the arm
+# lengths (joint origins on one axis, CoMs in a plane, angular velocities about one axis at the
+# base). Kept as the Python float 0.0 and skipped by these operations, they never become graph
+# nodes: the exported planner's torque check shrinks to the terms that can be non-zero. Skipping
+# x * 0 and x + 0 changes no value (IEEE: x + 0 = x; only the sign of a zero result may differ).
+
+
+def _is_zero(x: Any) -> bool:
+    """True for the structural zero: a Python (or numpy scalar) float equal to 0."""
+    return isinstance(x, int | float) and not isinstance(x, bool) and x == 0.0
+
+
+def _mul(a: Any, b: Any) -> Any:
+    return 0.0 if _is_zero(a) or _is_zero(b) else a * b
+
+
+def _plus(a: Any, b: Any) -> Any:
+    if _is_zero(a):
+        return b
+    return a if _is_zero(b) else a + b
+
+
+def _minus(a: Any, b: Any) -> Any:
+    if _is_zero(b):
+        return a
+    return -b if _is_zero(a) else a - b
+
+
+def _sum(terms: Any) -> Any:
+    total: Any = 0.0
+    for t in terms:
+        total = _plus(total, t)
+    return total
+
+
+class LinkComponents(NamedTuple):
+    """`LinkParams` as nested tuples of components: ``mass[i]``, ``first_moment[i][j]``,
+    ``inertia[i][j][k]``, ``joint_origin[i][j]`` (link i, axis j, k). Each is an array or tensor
+    of the lengths' shape, a float constant, or the structural zero 0.0, which
+    `inverse_dynamics_torch` skips (`link_components`)."""
+
+    mass: tuple
+    first_moment: tuple
+    inertia: tuple
+    joint_origin: tuple
+
+
 def _bodies(d3: Any, d5: Any, mass: Any, arm: ArmInertia, exo: ExoInertia) -> list[list]:
-    """Per link, the rigid bodies on it: (mass, com [3 arrays], principal moments [3 arrays])."""
-    zero = d3 * 0.0 + d5 * 0.0 + mass * 0.0  # broadcast shape, dtype and device
+    """Per link, the rigid bodies on it: (mass, com [3], principal moments [3]), each an array,
+    a float constant or the structural zero."""
     hand = arm.hand_length_ratio * d5
 
     def segment(seg: DeLevaSegment, length: Any, moment_axes: tuple[int, int, int]):
-        m = seg.mass_fraction * mass + zero
-        com = [zero, zero, -seg.com_fraction * length + zero]
+        m = seg.mass_fraction * mass
+        com = [0.0, 0.0, -seg.com_fraction * length]
         radii = [seg.gyration[a] for a in moment_axes]  # radius about link x, y, z
         return m, com, [m * (r * length) ** 2 for r in radii]
 
@@ -304,12 +353,62 @@ def _bodies(d3: Any, d5: Any, mass: Any, arm: ArmInertia, exo: ExoInertia) -> li
     for i in range(5):
         off = exo.com_offset[i]
         exo_body = (
-            exo.mass[i] + zero,
-            [off[0] + zero, off[1] + zero, off[2] - exo.com_fraction[i] * lengths[i] + zero],
-            [exo.inertia_diag[i][a] + zero for a in range(3)],
+            exo.mass[i],
+            [off[0], off[1], _minus(off[2], _mul(exo.com_fraction[i], lengths[i]))],
+            [exo.inertia_diag[i][a] for a in range(3)],
         )
         bodies.append([exo_body] + ([human[i]] if i in human else []))
     return bodies
+
+
+def _as_arrays(upper_arm: Any, forearm: Any, body_mass_kg: Any) -> tuple[Any, Any, Any]:
+    if _is_torch(upper_arm) or _is_torch(forearm) or _is_torch(body_mass_kg):
+        import torch
+
+        ref = next(x for x in (upper_arm, forearm, body_mass_kg) if _is_torch(x))
+        dtype = ref.dtype if ref.is_floating_point() else torch.float64
+        return tuple(
+            torch.as_tensor(x, dtype=dtype, device=ref.device)
+            for x in (upper_arm, forearm, body_mass_kg)
+        )
+    return tuple(np.asarray(x, dtype=float) for x in (upper_arm, forearm, body_mass_kg))
+
+
+def link_components(
+    upper_arm: Any,
+    forearm: Any,
+    body_mass_kg: Any = DEFAULT_BODY_MASS_KG,
+    exo: ExoInertia = DEFAULT_EXO,
+    arm: ArmInertia = DE_LEVA_MALE,
+) -> LinkComponents:
+    """`link_params` before stacking: every entry on its own, the structural zeros as 0.0.
+
+    What `inverse_dynamics_torch` reads fastest: the terms that are zero for every arm length
+    (joint origins on one axis, CoMs in a plane, products of inertia of planar CoMs) are not
+    computed at all, neither here nor in the dynamics, so an exported graph does not hold them.
+    Same values as `link_params` (IEEE: adding or multiplying by an exact zero changes nothing).
+    """
+    d3, d5, mass = _as_arrays(upper_arm, forearm, body_mass_kg)
+    masses, moments, inertias = [], [], []
+    for link in _bodies(d3, d5, mass, arm, exo):
+        m_link: Any = 0.0
+        h: list[Any] = [0.0, 0.0, 0.0]
+        inertia: list[list[Any]] = [[0.0, 0.0, 0.0] for _ in range(3)]
+        for m, c, diag in link:
+            m_link = _plus(m_link, m)
+            cc = _sum(_mul(c[j], c[j]) for j in range(3))
+            for j in range(3):
+                h[j] = _plus(h[j], _mul(m, c[j]))
+                for k in range(3):
+                    # Parallel-axis theorem: I_O = I_C + m (|c|^2 E - c c^T).
+                    term = _mul(m, _minus(cc if j == k else 0.0, _mul(c[j], c[k])))
+                    inertia[j][k] = _plus(_plus(inertia[j][k], term),
+                                          diag[j] if j == k else 0.0)
+        masses.append(m_link)
+        moments.append(tuple(h))
+        inertias.append(tuple(tuple(row) for row in inertia))
+    origins = ((0.0, 0.0, 0.0),) * 3 + ((0.0, 0.0, -d3), (0.0, 0.0, -d5))
+    return LinkComponents(tuple(masses), tuple(moments), tuple(inertias), origins)
 
 
 def link_params(
@@ -342,42 +441,19 @@ def link_params(
         Shapes (..., 5), (..., 5, 3), (..., 5, 3, 3), (..., 5, 3); same array type as the lengths
         (torch: float64 unless the inputs are another floating dtype).
     """
-    if _is_torch(upper_arm) or _is_torch(forearm) or _is_torch(body_mass_kg):
-        import torch
+    d3, d5, mass = _as_arrays(upper_arm, forearm, body_mass_kg)
+    parts = link_components(d3, d5, mass, exo, arm)
+    zero = d3 * 0.0 + d5 * 0.0 + mass * 0.0  # broadcast shape, dtype and device
 
-        ref = next(x for x in (upper_arm, forearm, body_mass_kg) if _is_torch(x))
-        dtype = ref.dtype if ref.is_floating_point() else torch.float64
-        d3, d5, mass = (
-            torch.as_tensor(x, dtype=dtype, device=ref.device)
-            for x in (upper_arm, forearm, body_mass_kg)
-        )
-    else:
-        d3, d5, mass = (np.asarray(x, dtype=float) for x in (upper_arm, forearm, body_mass_kg))
-    bodies = _bodies(d3, d5, mass, arm, exo)
-    zero = d3 * 0.0 + d5 * 0.0 + mass * 0.0
-    masses, moments, inertias = [], [], []
-    for link in bodies:
-        m_link = zero
-        h = [zero, zero, zero]
-        inertia = [[zero, zero, zero] for _ in range(3)]
-        for m, c, diag in link:
-            m_link = m_link + m
-            cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
-            for j in range(3):
-                h[j] = h[j] + m * c[j]
-                for k in range(3):
-                    # Parallel-axis theorem: I_O = I_C + m (|c|^2 E - c c^T).
-                    term = m * ((cc if j == k else 0.0) - c[j] * c[k])
-                    inertia[j][k] = inertia[j][k] + term + (diag[j] if j == k else 0.0)
-        masses.append(m_link)
-        moments.append(_stack(h, -1))
-        inertias.append(_stack([_stack(row, -1) for row in inertia], -2))
-    origins = [[zero, zero, zero]] * 3 + [[zero, zero, -d3 + zero], [zero, zero, -d5 + zero]]
+    def full(x: Any) -> Any:
+        return x + zero
+
     return LinkParams(
-        mass=_stack(masses, -1),
-        first_moment=_stack(moments, -2),
-        inertia=_stack(inertias, -3),
-        joint_origin=_stack([_stack(o, -1) for o in origins], -2),
+        mass=_stack([full(m) for m in parts.mass], -1),
+        first_moment=_stack([_stack([full(v) for v in h], -1) for h in parts.first_moment], -2),
+        inertia=_stack([_stack([_stack([full(v) for v in row], -1) for row in inertia], -2)
+                        for inertia in parts.inertia], -3),
+        joint_origin=_stack([_stack([full(v) for v in o], -1) for o in parts.joint_origin], -2),
     )
 
 
@@ -392,6 +468,25 @@ def link_params_torch(
     import torch
 
     return link_params(
+        torch.as_tensor(upper_arm, dtype=torch.float64),
+        torch.as_tensor(forearm, dtype=torch.float64),
+        torch.as_tensor(body_mass_kg, dtype=torch.float64),
+        exo,
+        arm,
+    )
+
+
+def link_components_torch(
+    upper_arm: Any,
+    forearm: Any,
+    body_mass_kg: Any = DEFAULT_BODY_MASS_KG,
+    exo: ExoInertia = DEFAULT_EXO,
+    arm: ArmInertia = DE_LEVA_MALE,
+) -> LinkComponents:
+    """`link_components` of float64 torch lengths, whatever the input type (e.g. (B, 1))."""
+    import torch
+
+    return link_components(
         torch.as_tensor(upper_arm, dtype=torch.float64),
         torch.as_tensor(forearm, dtype=torch.float64),
         torch.as_tensor(body_mass_kg, dtype=torch.float64),
@@ -620,50 +715,74 @@ def inverse_dynamics_pinocchio(
 # ----------------------------------------------------------------------------- torch RNEA
 
 
-def _rotate(axis: int, c: Any, s: Any, v: tuple) -> tuple:
-    """R v for a rotation about principal `axis` with cosine c and sine s (component tuples)."""
+def _rotate(axis: int, c: Any, s: Any, v: tuple, transpose: bool = False) -> tuple:
+    """R v (or R^T v) for a rotation about principal `axis` with cosine c and sine s (component
+    tuples; structural zeros skipped)."""
     x, y, z = v
+    if transpose:  # R^T: the rotation by -angle; written with s, not -s (no negation node)
+        if axis == 0:
+            return (x, _plus(_mul(c, y), _mul(s, z)), _minus(_mul(c, z), _mul(s, y)))
+        if axis == 1:
+            return (_minus(_mul(c, x), _mul(s, z)), y, _plus(_mul(c, z), _mul(s, x)))
+        return (_plus(_mul(c, x), _mul(s, y)), _minus(_mul(c, y), _mul(s, x)), z)
     if axis == 0:
-        return (x, c * y - s * z, s * y + c * z)
+        return (x, _minus(_mul(c, y), _mul(s, z)), _plus(_mul(s, y), _mul(c, z)))
     if axis == 1:
-        return (c * x + s * z, y, c * z - s * x)
-    return (c * x - s * y, s * x + c * y, z)
+        return (_plus(_mul(c, x), _mul(s, z)), y, _minus(_mul(c, z), _mul(s, x)))
+    return (_minus(_mul(c, x), _mul(s, y)), _plus(_mul(s, x), _mul(c, y)), z)
 
 
 def _cross(a: tuple, b: tuple) -> tuple:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return (_minus(_mul(a[1], b[2]), _mul(a[2], b[1])),
+            _minus(_mul(a[2], b[0]), _mul(a[0], b[2])),
+            _minus(_mul(a[0], b[1]), _mul(a[1], b[0])))
 
 
 def _add(*vs: tuple) -> tuple:
-    return tuple(sum(parts[1:], parts[0]) for parts in zip(*vs, strict=True))
+    return tuple(_sum(parts) for parts in zip(*vs, strict=True))
 
 
 def _scale(k: Any, v: tuple) -> tuple:
-    return (k * v[0], k * v[1], k * v[2])
+    return (_mul(k, v[0]), _mul(k, v[1]), _mul(k, v[2]))
 
 
-def _on_axis(axis: int, value: Any, zero: Any) -> tuple:
-    return tuple(value if j == axis else zero for j in range(3))
+def _on_axis(axis: int, value: Any) -> tuple:
+    return tuple(value if j == axis else 0.0 for j in range(3))
+
+
+def _components_of(params: LinkParams) -> LinkComponents:
+    """A stacked `LinkParams` read entry by entry (no entry is known to be zero)."""
+    m, h, inertia, p = params
+    return LinkComponents(
+        tuple(m[..., i] for i in range(5)),
+        tuple(tuple(h[..., i, j] for j in range(3)) for i in range(5)),
+        tuple(tuple(tuple(inertia[..., i, j, k] for k in range(3)) for j in range(3))
+              for i in range(5)),
+        tuple(tuple(p[..., i, j] for j in range(3)) for i in range(5)),
+    )
 
 
 def inverse_dynamics_torch(
-    q: Any, qd: Any, qdd: Any, params: LinkParams, gravity: float = GRAVITY,
+    q: Any, qd: Any, qdd: Any, params: LinkParams | LinkComponents, gravity: float = GRAVITY,
     joint_axis: int = -1,
 ) -> Any:
     """Joint torques by a pure-torch recursive Newton-Euler algorithm (batched).
 
-    Link frames as in `pipeline.core.urdf`; every vector is kept as three (...,) component tensors
-    and every product is written out, so the graph has only elementwise ops, indexing and sums
-    (no matmul, no data-dependent control flow) and traces with ``torch.export``. Gravity enters
-    as the base's fictitious upward acceleration (0, 0, +gravity).
+    Link frames as in `pipeline.core.urdf`; every vector is kept as three (...,) components and
+    every product is written out, so the graph has only elementwise ops, indexing and sums
+    (no matmul, no data-dependent control flow) and traces with ``torch.export``. Components
+    that are zero by the chain's structure (the float 0.0, e.g. from `link_components`) are
+    skipped, so they cost no graph node. Gravity enters as the base's fictitious upward
+    acceleration (0, 0, +gravity).
 
     Parameters
     ----------
     q, qd, qdd : Tensor (..., 5)
         Joint positions [rad], velocities [rad/s], accelerations [rad/s^2] (`JOINTS` order);
         broadcast against each other.
-    params : LinkParams
-        Tensors from `link_params` / `link_params_torch` / `link_params_from_inertials`, with
+    params : LinkParams or LinkComponents
+        Tensors from `link_params` / `link_params_torch` / `link_params_from_inertials`, or the
+        components of `link_components` / `link_components_torch` (fewer operations), with
         leading axes broadcasting against ``...`` (e.g. per-row arm lengths (B,) for q (B, 5);
         unsqueeze them to (B, 1) for trajectories q (B, T, 5)).
     gravity : float
@@ -684,41 +803,45 @@ def inverse_dynamics_torch(
     q, qd, qdd = torch.broadcast_tensors(q, qd, qdd)
     if joint_axis not in (-1, q.dim() - 1):
         q, qd, qdd = (x.movedim(joint_axis, -1) for x in (q, qd, qdd))
-    zero = torch.zeros_like(q[..., 0])
-    w = dw = (zero, zero, zero)  # angular velocity / acceleration of the parent, parent frame
-    acc = (zero, zero, zero + gravity)  # linear acceleration of the parent's origin
-    forces, moments = [], []
-    m, h, inertia, p = params.mass, params.first_moment, params.inertia, params.joint_origin
+    parts = params if isinstance(params, LinkComponents) else _components_of(params)
+    m, h, inertia, p = parts
+    w: tuple = (0.0, 0.0, 0.0)  # angular velocity of the parent, parent frame
+    dw: tuple = (0.0, 0.0, 0.0)  # its angular acceleration
+    acc: tuple = (0.0, 0.0, gravity)  # linear acceleration of the parent's origin
+    forces, moments, rotations = [], [], []
     for i, (axis, sign) in enumerate(_AXES):
-        c, s = torch.cos(q[..., i]), sign * torch.sin(q[..., i])
-        origin = (p[..., i, 0], p[..., i, 1], p[..., i, 2])
+        c, sin = torch.cos(q[..., i]), torch.sin(q[..., i])
+        s = sin if sign > 0 else -sin
+        rotations.append((c, s))
+        origin = p[i]
         acc_parent = _add(acc, _cross(dw, origin), _cross(w, _cross(w, origin)))
-        w_in = _rotate(axis, c, -s, w)  # R^T w: parent's angular velocity in this frame
-        joint_w = _on_axis(axis, sign * qd[..., i], zero)
+        w_in = _rotate(axis, c, s, w, transpose=True)  # parent's angular velocity, this frame
+        joint_w = _on_axis(axis, qd[..., i] if sign > 0 else -qd[..., i])
         w = _add(w_in, joint_w)
-        joint_dw = _on_axis(axis, sign * qdd[..., i], zero)
-        dw = _add(_rotate(axis, c, -s, dw), joint_dw, _cross(w_in, joint_w))
-        acc = _rotate(axis, c, -s, acc_parent)
-        hi = (h[..., i, 0], h[..., i, 1], h[..., i, 2])
-        inertia_i = [[inertia[..., i, j, k] for k in range(3)] for j in range(3)]
+        joint_dw = _on_axis(axis, qdd[..., i] if sign > 0 else -qdd[..., i])
+        dw = _add(_rotate(axis, c, s, dw, transpose=True), joint_dw, _cross(w_in, joint_w))
+        acc = _rotate(axis, c, s, acc_parent, transpose=True)
+        hi, inertia_i = h[i], inertia[i]
 
         def apply(v, inertia_i=inertia_i):
-            return tuple(sum(inertia_i[j][k] * v[k] for k in range(3)) for j in range(3))
+            return tuple(_sum(_mul(inertia_i[j][k], v[k]) for k in range(3)) for j in range(3))
 
         # Newton-Euler about the link origin with first moment h = m c.
-        forces.append(_add(_scale(m[..., i], acc), _cross(dw, hi), _cross(w, _cross(w, hi))))
+        forces.append(_add(_scale(m[i], acc), _cross(dw, hi), _cross(w, _cross(w, hi))))
         moments.append(_add(apply(dw), _cross(w, apply(w)), _cross(hi, acc)))
-    tau = [zero] * 5
-    f_child = n_child = (zero, zero, zero)
+    tau: list[Any] = [0.0] * 5
+    f_child: tuple = (0.0, 0.0, 0.0)
+    n_child: tuple = (0.0, 0.0, 0.0)
     for i in reversed(range(5)):
         f, n = _add(forces[i], f_child), _add(moments[i], n_child)
         axis, sign = _AXES[i]
-        tau[i] = sign * n[axis]
-        c, s = torch.cos(q[..., i]), sign * torch.sin(q[..., i])
-        origin = (p[..., i, 0], p[..., i, 1], p[..., i, 2])
+        tau[i] = n[axis] if sign > 0 else -n[axis]
+        c, s = rotations[i]
         f_child = _rotate(axis, c, s, f)  # into the parent frame
-        n_child = _add(_rotate(axis, c, s, n), _cross(origin, f_child))
-    return torch.stack(tau, dim=joint_axis if joint_axis >= 0 else -1)
+        n_child = _add(_rotate(axis, c, s, n), _cross(p[i], f_child))
+    zero = torch.zeros_like(q[..., 0])
+    full = torch.broadcast_tensors(*(t + zero if not torch.is_tensor(t) else t for t in tau))
+    return torch.stack(full, dim=joint_axis if joint_axis >= 0 else -1)
 
 
 # --------------------------------------------------------------------------- actuator limits

@@ -296,7 +296,12 @@ def minimise_on_sphere(loss: Callable[[np.ndarray], float], start: np.ndarray,
                        step_rad: float = 0.02, tol_rad: float = 1e-6,
                        max_evals: int = 400) -> np.ndarray:
     """The unit vector (3,) near `start` minimising `loss` (Nelder-Mead over the two tangent
-    coordinates of a gnomonic chart at `start`; `step_rad` sizes the first simplex)."""
+    coordinates of a gnomonic chart at `start`; `step_rad` sizes the first simplex).
+
+    Stops when the simplex spans at most `tol_rad` (about the axis error left, in radians) or
+    after `max_evals`; the loss value is no criterion (its scale depends on the trial's length
+    and motion): asking for equal loss values at the vertices as well took ~210 evaluations a
+    trial instead of ~70 and moved wPS by < 4e-7 rad (8 default-world trials)."""
     a0 = np.asarray(start, float) / np.linalg.norm(start)
     u = np.cross(a0, [1.0, 0.0, 0.0] if abs(a0[0]) < 0.9 else [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
@@ -308,7 +313,7 @@ def minimise_on_sphere(loss: Callable[[np.ndarray], float], start: np.ndarray,
 
     simplex = np.array([[0.0, 0.0], [step_rad, 0.0], [0.0, step_rad]])
     sol = minimize(lambda x: loss(point(x)), np.zeros(2), method="Nelder-Mead",
-                   options={"initial_simplex": simplex, "xatol": tol_rad, "fatol": 0.0,
+                   options={"initial_simplex": simplex, "xatol": tol_rad, "fatol": np.inf,
                             "maxfev": max_evals})
     return point(sol.x)
 

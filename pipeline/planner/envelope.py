@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from pipeline.core.dynamics import inverse_dynamics_torch, link_params_torch
+from pipeline.core.dynamics import inverse_dynamics_torch, link_components_torch
 from pipeline.core.kinematics import JOINTS
 from pipeline.planner.runtime import CONTEXT_SIZE
 
@@ -424,7 +424,7 @@ class SafePlanner(nn.Module):
         nv = n_valid[None, :, None]
         planned = steps < nv  # the plan's own samples
         qdd = central_acceleration(qd, self.dt_s)
-        params = link_params_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2], self.body_mass_kg)
+        params = link_components_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2], self.body_mass_kg)
         tau = inverse_dynamics_torch(q, qd, qdd, params, joint_axis=0)  # (5, B, T)
 
         # Per-sample failures (5, B, T), written as "not inside" so that NaN fails every check.

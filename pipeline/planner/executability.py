@@ -155,8 +155,8 @@ def passive_torques(q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, upper_arm: n
     with torch.no_grad():
         for lo in range(0, n_rows, step):
             sl = slice(lo, lo + step)
-            params = dyn.link_params_torch(ua[sl, None], fa[sl, None], body.body_mass_kg,
-                                           body.exo, body.arm)
+            params = dyn.link_components_torch(ua[sl, None], fa[sl, None], body.body_mass_kg,
+                                               body.exo, body.arm)
             tau = dyn.inverse_dynamics_torch(torch.as_tensor(q[sl]), torch.as_tensor(qd[sl]),
                                              torch.as_tensor(qdd[sl]), params)
             out[sl] = tau.numpy()

@@ -353,3 +353,69 @@ def test_torch_rnea_exports_with_lengths_as_graph_inputs() -> None:
         )
         np.testing.assert_allclose(out[r].numpy(), ref, atol=1e-10)
     assert math.isinf(dyn.SEA_PEAK_NM[4])
+
+
+# ------------------------------------------------------------- structural zeros (components)
+
+
+def _aten_ops(fn) -> int:
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    class Count(TorchDispatchMode):
+        n = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            Count.n += 1
+            return func(*args, **(kwargs or {}))
+
+    with Count():
+        fn()
+    return Count.n
+
+
+@pytest.mark.parametrize("exo", [dyn.DEFAULT_EXO, NONE], ids=["exo", "human-only"])
+def test_components_give_the_stacked_params_torques_bitwise_and_pinocchios(exo) -> None:
+    rng = np.random.default_rng(17)
+    rows, steps = 6, 40
+    q = _t(rng.uniform(MECH[:, 0], MECH[:, 1], (rows, steps, 5)))
+    qd, qdd = _t(rng.uniform(-4, 4, (rows, steps, 5))), _t(rng.uniform(-30, 30, (rows, steps, 5)))
+    d3, d5 = rng.uniform(0.28, 0.38, (rows, 1)), rng.uniform(0.25, 0.33, (rows, 1))
+    stacked = dyn.link_params_torch(d3, d5, 70.0, exo)
+    parts = dyn.link_components_torch(d3, d5, 70.0, exo)
+    # The stacked params are the components broadcast: the same numbers entry by entry.
+    zero = torch.zeros(rows, 1, dtype=torch.float64)
+    assert torch.equal(stacked.mass[..., 4], parts.mass[4] + zero)
+    tau_stacked = dyn.inverse_dynamics_torch(q, qd, qdd, stacked)
+    tau_parts = dyn.inverse_dynamics_torch(q, qd, qdd, parts)
+    assert torch.equal(tau_stacked, tau_parts)  # skipping exact zeros changes no bit
+    for r in range(rows):
+        ref = dyn.inverse_dynamics_pinocchio(q[r].numpy(), qd[r].numpy(), qdd[r].numpy(),
+                                             float(d3[r, 0]), float(d5[r, 0]), 70.0, exo)
+        assert np.max(np.abs(tau_parts[r].numpy() - ref)) <= 1e-6
+    # Joint-major layout (the planner's): same torques, joints first.
+    major = dyn.inverse_dynamics_torch(q.permute(2, 0, 1), qd.permute(2, 0, 1),
+                                       qdd.permute(2, 0, 1), parts, joint_axis=0)
+    assert torch.equal(major.permute(1, 2, 0), tau_parts)
+
+
+def test_components_skip_the_structural_zeros() -> None:
+    """The reason for `link_components`: the zero terms cost no operation (graph node)."""
+    rng = np.random.default_rng(3)
+    q, qd, qdd = (_t(rng.uniform(-1, 1, (5, 4, 30))) for _ in range(3))
+    arm = _t(rng.uniform(0.28, 0.38, (4, 2)))
+
+    def stacked():
+        params = dyn.link_params_torch(arm[:, :1], arm[:, 1:], 75.0)
+        return dyn.inverse_dynamics_torch(q, qd, qdd, params, joint_axis=0)
+
+    def parts():
+        params = dyn.link_components_torch(arm[:, :1], arm[:, 1:], 75.0)
+        return dyn.inverse_dynamics_torch(q, qd, qdd, params, joint_axis=0)
+
+    assert torch.equal(stacked(), parts())
+    assert _aten_ops(parts) <= 0.6 * _aten_ops(stacked)  # 638 vs 1254 ops here
+    # Joint origins and link 0's parameters are constants: structural zeros and floats.
+    comps = dyn.link_components(D3, D5)
+    assert comps.joint_origin[0] == (0.0, 0.0, 0.0)
+    assert all(isinstance(v, float) for v in comps.first_moment[0])
+    assert comps.inertia[3][0][1] == 0.0 and isinstance(comps.inertia[3][0][1], float)
