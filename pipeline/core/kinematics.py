@@ -382,6 +382,12 @@ def inverse_kinematics_swivel(
     return q
 
 
+def intersect_ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Joint ranges (J, 2) inside both tables `a` and `b` (J, 2), e.g. the NESM's mechanical
+    ranges and a volunteer's physiological ones: what both allow."""
+    return np.stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])], -1)
+
+
 def within_limits(q: np.ndarray, limits_rad: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Mask (...) of configurations inside `limits_rad` (5, 2) for every joint."""
     q = _pad5(np.asarray(q, dtype=float))

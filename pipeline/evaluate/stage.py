@@ -267,11 +267,6 @@ class RunResult:
     wall_s: float
 
 
-def intersect_ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Joint ranges (5, 2) inside both `a` and `b`."""
-    return np.stack([np.maximum(a[:, 0], b[:, 0]), np.minimum(a[:, 1], b[:, 1])], -1)
-
-
 class Context:
     """What every evaluation run shares (built once in `main`)."""
 
@@ -588,7 +583,7 @@ def feasibility(ctx: Context, subjects: pd.DataFrame) -> pd.DataFrame:
     subject the joint limit that binds. GCA-sim subjects: (a) only, scored orientations only,
     on a grid of a quarter of the swivel steps."""
     ep = ctx.params.evaluate
-    both = intersect_ranges(ctx.mechanical, ctx.physiological)
+    both = kin.intersect_ranges(ctx.mechanical, ctx.physiological)
     thr = ctx.thresholds.orientation_rad
     ca = ep.ca_subject
     arms = [("ca", ca.upper_arm_m, ca.forearm_m)] + [
@@ -725,7 +720,7 @@ def feasibility_at_training_positions(ctx: Context) -> pd.DataFrame | None:
     train = ctx.inputs["train_positions"]
     if train is None:
         return None
-    both = intersect_ranges(ctx.mechanical, ctx.physiological)
+    both = kin.intersect_ranges(ctx.mechanical, ctx.physiological)
     ua, fa = ctx.params.subject.upper_arm_m, ctx.params.subject.forearm_m
     rows = []
     for label, (axis, sid) in SWEPT.items():

@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 
+from pipeline.core import kinematics as kin
 from pipeline.core.atomic import atomic_dir, atomic_write_text
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.errors import ParamsError
@@ -34,7 +35,6 @@ from pipeline.simulate.params import SECTIONS
 from pipeline.simulate.recording import record
 from pipeline.simulate.trial import (
     TrialSpec,
-    combined_limits,
     simulate_trial,
     topics_from_params,
 )
@@ -120,7 +120,7 @@ def _run_trial(
     spec: TrialSpec, params: Params, out: Path, nesm_path: str, imu_path: str, keep_plan: bool
 ) -> dict[str, Any]:
     """Worker: simulate one trial and write its two logs; return its truth tables and stats."""
-    limits = combined_limits(
+    limits = kin.intersect_ranges(
         params.limits.mechanical_deg.as_array_rad(), params.limits.physiological_deg.as_array_rad()
     )
     data = simulate_trial(spec, params.sim, params.protocol, limits, params.seed)
@@ -221,8 +221,8 @@ def workspace_feasibility(params: Params) -> sc.OrientationFeasibility | None:
     gca = sc.gca_subjects(params.protocol)[["upper_arm_m", "forearm_m"]].to_numpy(float)
     arms = np.unique(np.vstack([[params.subject.upper_arm_m, params.subject.forearm_m], gca]),
                      axis=0)
-    limits = combined_limits(params.limits.mechanical_deg.as_array_rad(),
-                             params.limits.physiological_deg.as_array_rad())
+    limits = kin.intersect_ranges(params.limits.mechanical_deg.as_array_rad(),
+                                  params.limits.physiological_deg.as_array_rad())
     return sc.OrientationFeasibility(arms=arms, limits_rad=limits,
                                      threshold_rad=float(np.deg2rad(w.orientation_deg)),
                                      n_gamma=w.feasibility_swivel_grid)

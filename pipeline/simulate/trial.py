@@ -65,12 +65,6 @@ def topics_from_params(sim: SimParams) -> Topics:
                   {"forearm": t.imu_forearm, "hand": t.imu_hand})
 
 
-def combined_limits(mechanical_rad: np.ndarray, physiological_rad: np.ndarray) -> np.ndarray:
-    """Intersection (5, 2) of two joint-range tables: the volunteer and the NESM both allow it."""
-    return np.stack([np.maximum(mechanical_rad[:, 0], physiological_rad[:, 0]),
-                     np.minimum(mechanical_rad[:, 1], physiological_rad[:, 1])], -1)
-
-
 def object_poses(
     plan: TrialPlan, task: str, objects: dict[str, np.ndarray], t: np.ndarray
 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -289,3 +289,14 @@ def test_reference_reachability_of_in_range_postures() -> None:
     out_of_shell = (dist < r_min) | (dist > r_max)
     got = k.reachable_in_limits(wrist, d3 + 0.1, d5 + 0.1, MECH)
     assert out_of_shell.any() and not got[out_of_shell].any()
+
+
+def test_intersect_ranges_is_what_both_tables_allow() -> None:
+    mechanical = np.deg2rad([[-90, 0], [-90, 0], [-75, 25], [0, 120], [-90, 90]])
+    physiological = np.deg2rad([[-80, 10], [-100, -5], [-60, 30], [0, 150], [-85, 85]])
+    both = k.intersect_ranges(mechanical, physiological)
+    np.testing.assert_array_equal(both, np.deg2rad([[-80, 0], [-90, -5], [-60, 25], [0, 120],
+                                                    [-85, 85]]))
+    q = np.random.default_rng(0).uniform(-np.pi, np.pi, (2000, 5))
+    inside_both = k.within_limits(q, mechanical, 0.0) & k.within_limits(q, physiological, 0.0)
+    np.testing.assert_array_equal(k.within_limits(q, both, 0.0), inside_both)

@@ -115,6 +115,17 @@ def test_minimise_on_sphere_finds_the_closed_form_minimiser():
     assert np.rad2deg(np.arccos(min(1.0, found @ target))) < 1e-3
 
 
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e6])
+def test_minimise_on_sphere_stops_on_the_axis_tolerance_whatever_the_loss_scale(scale):
+    """The stop is the simplex size (the axis error), not the loss value, whose scale depends
+    on a trial's length and motion: the same accuracy for a loss scaled by 1e-6 or 1e6."""
+    for direction in ([0.1, -0.05, 1.0], [0.3, 0.2, 0.9], [-0.02, 0.01, 1.0]):
+        target = np.array(direction) / np.linalg.norm(direction)
+        found = imu.minimise_on_sphere(lambda p, t=target: scale * (1.0 - float(p @ t)),
+                                       np.array([0.0, 0.0, 1.0]), tol_rad=1e-6)
+        assert np.arccos(min(1.0, float(found @ target))) < 1e-6
+
+
 def test_heading_jump_of_the_hand_imu_does_not_reach_wps():
     d = _synthetic_trial(2, jump_deg=60.0)
     res = _run(d)

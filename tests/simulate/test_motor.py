@@ -15,13 +15,12 @@ from pipeline.core import targets as tg
 from pipeline.core.tasks import TASKS, palm_direction
 from pipeline.simulate import motor
 from pipeline.simulate import scene as sc
-from pipeline.simulate.trial import combined_limits
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = load_all_params(ROOT / "params.yaml")
 SCENE = sc.Scene.from_params(PARAMS.protocol)
 TRAIN = sc.train_positions(PARAMS.protocol, PARAMS.seed)
-LIMITS = combined_limits(PARAMS.limits.mechanical_deg.as_array_rad(),
+LIMITS = kin.intersect_ranges(PARAMS.limits.mechanical_deg.as_array_rad(),
                          PARAMS.limits.physiological_deg.as_array_rad())
 ARMS = (PARAMS.subject.upper_arm_m, PARAMS.subject.forearm_m)
 

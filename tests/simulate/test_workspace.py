@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from pipeline.cli import load_all_params
+from pipeline.core import kinematics as kin
 from pipeline.core import targets as tg
 from pipeline.core.errors import ParamsError
 from pipeline.simulate import scene as sc
 from pipeline.simulate.stage import workspace_feasibility, workspace_summary
-from pipeline.simulate.trial import combined_limits
 
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = load_all_params(ROOT / "params.yaml")
@@ -48,7 +48,7 @@ def min_error(positions, task: str, arms: tuple[float, float]) -> np.ndarray:
     worst = np.zeros(len(rows))
     for obj, axis in SCORED[task]:
         wrist = rows[[f"{obj}_{a}" for a in "xyz"]].to_numpy(float) + SCENE.grasp_offset[obj]
-        limits = combined_limits(PARAMS.limits.mechanical_deg.as_array_rad(),
+        limits = kin.intersect_ranges(PARAMS.limits.mechanical_deg.as_array_rad(),
                                  PARAMS.limits.physiological_deg.as_array_rad())
         err = tg.orientation_sweep(wrist, axis, tg.LEFT, *arms, limits, 720).best()[0]
         worst = np.maximum(worst, err)
