@@ -47,6 +47,9 @@ DTYPE = torch.float64
 # noise) are centred but not scaled up, so the networks cannot learn from the noise.
 MIN_INPUT_STD = 0.005
 _MIN_OUTPUT_STD = 1e-9
+# Samples per block of the normal-equation sums (params train.lm.sample_block): bounds the
+# (K, block, M(I+1)) intermediates whatever the dataset size.
+SAMPLE_BLOCK = 512
 
 
 class Nets(NamedTuple):
@@ -236,28 +239,52 @@ class _Normal:
         return _Normal(**out)
 
 
-def _normal_equations(nets: Nets, problem: Problem) -> _Normal:
-    x, m, c = problem.x, problem.sample_mask, problem.out_weight
-    k, n_s, n_in = x.shape
+def _sample_sums(nets: Nets, problem: Problem, start: int, stop: int) -> tuple[torch.Tensor, ...]:
+    """The sample sums of `_normal_equations` over samples [start, stop): g_v, g_u, BᵀB (before
+    the output-weight factor), gram, e, cost."""
+    x = problem.x[:, start:stop]
+    m = problem.sample_mask[:, start:stop]
+    c = problem.out_weight
+    k, n_s, _ = x.shape
     hidden = nets.W1.shape[1]
     a = hidden_activations(nets, x)  # (K, S, M)
     a_t = torch.cat([a, torch.ones_like(a[..., :1])], -1)  # Ã (K, S, M+1)
     x_t = torch.cat([x, torch.ones_like(x[..., :1])], -1)  # X̃ (K, S, I+1)
     x_t = x_t * torch.cat([problem.in_mask, torch.ones_like(problem.in_mask[:, :1])], -1)[:, None]
-    resid = torch.baddbmm(nets.b2[:, None, :], a, nets.W2.transpose(1, 2)) - problem.y
-    resid = resid * m[..., None]  # R: masked, unweighted
+    resid = torch.baddbmm(nets.b2[:, None, :], a, nets.W2.transpose(1, 2))
+    resid = (resid - problem.y[:, start:stop]) * m[..., None]  # R: masked, unweighted
     dsig = a * (1 - a) * m[..., None]  # σ' on real samples
     bmat = (dsig[..., :, None] * x_t[..., None, :]).reshape(k, n_s, -1)  # ∂a_h/∂V[h,i]
     g_u = c[..., None] * torch.bmm(resid.transpose(1, 2), a_t)
     rcu = torch.bmm(resid * c[:, None, :], nets.W2)  # (K, S, M)
     g_v = (bmat.reshape(k, n_s, hidden, -1) * rcu[..., None]).sum(1)
-    wc = torch.einsum("koh,ko,kog->khg", nets.W2, c, nets.W2)  # Uᵀ diag(c) U, hidden part
-    n_i1 = n_in + 1
-    wc_big = wc.repeat_interleave(n_i1, 1).repeat_interleave(n_i1, 2)  # over (h, i), (g, j)
-    h_vv = torch.bmm(bmat.transpose(1, 2), bmat) * wc_big
+    btb = torch.bmm(bmat.transpose(1, 2), bmat)
     gram = torch.bmm((a_t * m[..., None]).transpose(1, 2), a_t)
-    e = torch.bmm(a_t.transpose(1, 2), bmat).reshape(k, hidden + 1, hidden, n_i1)
+    e = torch.bmm(a_t.transpose(1, 2), bmat)
     cost = 0.5 * ((resid**2) * c[:, None, :]).sum((1, 2))
+    return g_v, g_u, btb, gram, e, cost
+
+
+def _normal_equations(nets: Nets, problem: Problem, sample_block: int = SAMPLE_BLOCK) -> _Normal:
+    """JᵀJ's pieces and Jᵀε, summed over blocks of `sample_block` samples.
+
+    Every intermediate is (K, block, ·), so memory stays flat as the dataset grows (issue 18);
+    with one block (S ≤ `sample_block`) the numbers are those of a single pass, bit for bit.
+    """
+    if sample_block < 1:
+        raise NNError(f"sample_block must be >= 1, got {sample_block}")
+    n_s = problem.x.shape[1]
+    sums = list(_sample_sums(nets, problem, 0, min(sample_block, n_s)))
+    for start in range(sample_block, n_s, sample_block):
+        part = _sample_sums(nets, problem, start, min(start + sample_block, n_s))
+        sums = [acc + p for acc, p in zip(sums, part, strict=True)]
+    g_v, g_u, btb, gram, e, cost = sums
+    k, hidden, n_i1 = nets.W1.shape[0], nets.W1.shape[1], nets.W1.shape[2] + 1
+    c = problem.out_weight
+    wc = torch.einsum("koh,ko,kog->khg", nets.W2, c, nets.W2)  # Uᵀ diag(c) U, hidden part
+    wc_big = wc.repeat_interleave(n_i1, 1).repeat_interleave(n_i1, 2)  # over (h, i), (g, j)
+    h_vv = btb * wc_big
+    e = e.reshape(k, hidden + 1, hidden, n_i1)
     return _Normal(g_v, g_u, h_vv, gram, e, nets.W2, c, cost)
 
 
@@ -308,9 +335,10 @@ def _solve_damped(ne: _Normal, mu: torch.Tensor) -> torch.Tensor:
     return torch.where(ok[:, None], delta, torch.zeros_like(delta)), ok
 
 
-def lm_step(nets: Nets, problem: Problem, mu: torch.Tensor) -> tuple[Nets, torch.Tensor]:
+def lm_step(nets: Nets, problem: Problem, mu: torch.Tensor, sample_block: int = SAMPLE_BLOCK
+            ) -> tuple[Nets, torch.Tensor]:
     """One undamped-acceptance LM step: the proposed networks and the step δ (K, P)."""
-    ne = _normal_equations(nets, problem)
+    ne = _normal_equations(nets, problem, sample_block)
     delta, _ = _solve_damped(ne, mu)
     hidden, n_in, n_out = nets.W1.shape[1], nets.W1.shape[2], nets.W2.shape[1]
     return _unflatten(_flatten(nets) + delta, hidden, n_in, n_out), delta
@@ -424,6 +452,7 @@ def train_lm(
     weight_decay: float = 0.0,
     callback=None,
     combine: str = "best",
+    sample_block: int = SAMPLE_BLOCK,
 ) -> TrainResult:
     """Train K networks by Levenberg–Marquardt, `restarts` seeded inits each, each restart
     early-stopped on validation; keep the restart best on validation (``combine="best"``) or
@@ -448,6 +477,9 @@ def train_lm(
         chosen for that set's noise; the average of the restarts has lower variance (its
         squared error is never above the restarts' mean squared error, by convexity).
         ``iterations`` and ``stop_reason`` are those of the restart best on validation.
+    sample_block : int
+        Samples per block of the normal-equation sums (memory, not results: blocks only
+        reorder a floating-point sum).
     """
     if combine not in COMBINE_MODES:
         raise NNError(f"combine must be one of {COMBINE_MODES}, got {combine!r}")
@@ -463,7 +495,7 @@ def train_lm(
     tr, va = train.repeat(restarts), val.repeat(restarts)
     kk = k * restarts
     lam = float(weight_decay)
-    ne = _regularised(_normal_equations(nets, tr), nets, lam)
+    ne = _regularised(_normal_equations(nets, tr, sample_block), nets, lam)
     mu = mu_init * ne.diag().max(1).values
     nu = torch.full((kk,), 2.0, dtype=DTYPE)
     best_val = mse(nets, va)
@@ -487,7 +519,8 @@ def train_lm(
         p = _flatten(nets_a)
         small_step = solved & (delta.norm(dim=1) < eps_step * (p.norm(dim=1) + eps_step))
         candidate = _unflatten(p + delta, hidden, n_in, n_out)
-        ne_new = _regularised(_normal_equations(candidate, tr_a), candidate, lam)
+        ne_new = _regularised(_normal_equations(candidate, tr_a, sample_block), candidate,
+                              lam)
         predicted = 0.5 * (delta * ((mu_a[:, None] + lam) * delta - ne_a.gradient())).sum(1)
         rho = (ne_a.cost - ne_new.cost) / predicted.clamp_min(1e-300)
         accept_a = (rho > 0) & torch.isfinite(ne_new.cost) & solved & ~small_step

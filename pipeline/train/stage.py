@@ -253,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         p.init_scale,
         p.lm.weight_decay,
         combine=p.lm.combine,
+        sample_block=p.lm.sample_block,
     )
     log.info(
         "LM: %.2f s, mean val MSE %.3g (%d restarts, %s)",
@@ -274,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         p.lm.patience,
         p.init_scale,
         p.lm.weight_decay,
+        sample_block=p.lm.sample_block,
     )
     adam = nn.train_adam(
         problems[0],

@@ -269,3 +269,56 @@ def test_goal_errors_against_demonstrations_position_means_and_the_noise_floors(
     assert df["repetition_floor"][0] == pytest.approx(0.045)
     np.testing.assert_allclose(df["noise_floor"], df["repetition_floor"] * np.sqrt(2 / 3))
     np.testing.assert_allclose(df["mean_standard_error"][:3], [0.03 / np.sqrt(3)] * 3)
+
+
+@settings(max_examples=20, deadline=None)
+@given(s=st.integers(1, 90), block=st.integers(1, 40), seed=st.integers(0, 1000),
+       s_pad=st.integers(0, 10))
+def test_blocked_normal_equations_are_the_single_pass_sums(s, block, seed, s_pad):
+    """Summing JᵀJ and Jᵀε over sample blocks is the same sum, only reordered; one block is
+    the single pass bit for bit."""
+    pb, _ = _problem(s=s, seed=seed, s_pad=min(s_pad, s - 1))
+    nets = nn.init_nets(3, 3, 5, 4, torch.Generator().manual_seed(seed + 7), 0.7, pb.in_mask)
+    whole = nn._normal_equations(nets, pb, sample_block=s)
+    blocked = nn._normal_equations(nets, pb, sample_block=block)
+    for name in nn._Normal._FIELDS:
+        a, b = getattr(whole, name), getattr(blocked, name)
+        torch.testing.assert_close(b, a, rtol=1e-12, atol=1e-12 * max(a.abs().max().item(), 1))
+    once = nn._normal_equations(nets, pb, sample_block=s + block)
+    for name in nn._Normal._FIELDS:
+        assert torch.equal(getattr(once, name), getattr(whole, name)), name
+
+
+def test_normal_equations_never_hold_more_samples_than_a_block(monkeypatch):
+    """Memory is flat in the dataset size: every per-sample intermediate spans one block."""
+    pb, _ = _problem(s=1000)
+    nets = nn.init_nets(3, 3, 5, 4, torch.Generator().manual_seed(3), 0.7, pb.in_mask)
+    spans = []
+    real = nn._sample_sums
+
+    def spy(nets_, problem, start, stop):
+        spans.append(stop - start)
+        return real(nets_, problem, start, stop)
+
+    monkeypatch.setattr(nn, "_sample_sums", spy)
+    nn._normal_equations(nets, pb, sample_block=128)
+    assert max(spans) == 128 and sum(spans) == 1000 and len(spans) == 8
+
+
+def test_training_with_small_blocks_reaches_the_same_networks():
+    """Blocks reorder float sums only: 40 LM iterations agree to rounding."""
+    pb, _ = _problem(s=60, seed=5)
+    val, _ = _problem(s=20, seed=6)
+    a = nn.train_lm(pb, val, hidden=4, seed=9, restarts=2, max_iter=40, patience=1000)
+    b = nn.train_lm(pb, val, hidden=4, seed=9, restarts=2, max_iter=40, patience=1000,
+                    sample_block=16)
+    torch.testing.assert_close(b.val_mse, a.val_mse, rtol=1e-6, atol=1e-12)
+    for ta, tb in zip(a.nets, b.nets, strict=True):
+        torch.testing.assert_close(tb, ta, rtol=1e-5, atol=1e-7)
+
+
+def test_sample_block_must_be_positive():
+    pb, _ = _problem(s=10)
+    nets = nn.init_nets(3, 3, 5, 4, torch.Generator().manual_seed(3), 0.7, pb.in_mask)
+    with pytest.raises(nn.NNError, match="sample_block"):
+        nn._normal_equations(nets, pb, sample_block=0)
