@@ -47,10 +47,10 @@ def run() -> dict:
 
     lm = nn.train_lm(tr, va, p.hidden, params.seed, p.lm.restarts, p.lm.max_iter,
                      p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
-                     p.lm.weight_decay, combine=p.lm.combine)
+                     p.lm.weight_decay, combine=p.lm.combine, sample_block=p.lm.sample_block)
     lm1 = nn.train_lm(tr, va, p.hidden, params.seed, 1, p.lm.max_iter, p.lm.eps_grad,
                       p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
-                      p.lm.weight_decay)
+                      p.lm.weight_decay, sample_block=p.lm.sample_block)
     adam = nn.train_adam(tr, va, p.hidden, params.seed, p.adam.lr, p.adam.max_epochs,
                          p.adam.patience, p.init_scale)
 

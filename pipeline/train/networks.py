@@ -49,7 +49,7 @@ MIN_INPUT_STD = 0.005
 _MIN_OUTPUT_STD = 1e-9
 # Samples per block of the normal-equation sums (params train.lm.sample_block): bounds the
 # (K, block, M(I+1)) intermediates whatever the dataset size.
-SAMPLE_BLOCK = 512
+SAMPLE_BLOCK = 64
 
 
 class Nets(NamedTuple):
@@ -102,6 +102,24 @@ class Problem:
         """The networks `idx` of the batch."""
         return Problem(self.x[idx], self.y[idx], self.sample_mask[idx], self.out_weight[idx],
                        self.in_mask[idx])
+
+    def compact(self) -> Problem:
+        """The same problem without its masked-out samples.
+
+        Each network's real samples come first, in their order, padded (mask 0) to the
+        largest count. A part's problem carries every sample of the dataset under its mask
+        (70 % train, 15 % val), so the trainers compact it: the sums are the same, less the
+        zero terms, in a fraction of the work.
+        """
+        keep = self.sample_mask > 0
+        width = max(int(keep.sum(1).max()), 1)
+        order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)[:, :width]
+
+        def gather(t: torch.Tensor) -> torch.Tensor:
+            return torch.gather(t, 1, order[..., None].expand(-1, -1, t.shape[2]))
+
+        return Problem(gather(self.x), gather(self.y), torch.gather(self.sample_mask, 1, order),
+                       self.out_weight, self.in_mask)
 
     def repeat(self, r: int) -> Problem:
         """The same problem for r restarts stacked along the network axis (restart-major)."""
@@ -159,11 +177,37 @@ def weighted_residuals(nets: Nets, problem: Problem) -> torch.Tensor:
     return r * problem.sample_mask[..., None] * problem.out_weight.sqrt()[:, None, :]
 
 
-def mse(nets: Nets, problem: Problem) -> torch.Tensor:
-    """Weighted mean squared residual per network (K,): Σ ε² / (Σ m_s · Σ c_o)."""
-    eps = weighted_residuals(nets, problem)
-    denom = problem.sample_mask.sum(1) * problem.out_weight.sum(1)
-    return (eps**2).sum((1, 2)) / denom.clamp_min(1e-300)
+def _block(problem: Problem, rows: torch.Tensor | None, start: int, stop: int
+           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """x, y, sample_mask of samples [start, stop) and out_weight, in_mask, for the problem rows
+    `rows` (K,) (None: every row, in order). Only the block is copied, never the whole data."""
+    if rows is None:
+        return (problem.x[:, start:stop], problem.y[:, start:stop],
+                problem.sample_mask[:, start:stop], problem.out_weight, problem.in_mask)
+    return (problem.x[rows, start:stop], problem.y[rows, start:stop],
+            problem.sample_mask[rows, start:stop], problem.out_weight[rows],
+            problem.in_mask[rows])
+
+
+def mse(nets: Nets, problem: Problem, rows: torch.Tensor | None = None,
+        sample_block: int | None = None) -> torch.Tensor:
+    """Weighted mean squared residual per network (K,): Σ ε² / (Σ m_s · Σ c_o).
+
+    Network k is scored on problem row ``rows[k]`` (default k), so restarts share one copy of
+    the data; samples are summed in blocks of `sample_block` (default: all at once).
+    """
+    n_s = problem.x.shape[1]
+    block = n_s if sample_block is None else max(int(sample_block), 1)
+    total = None
+    for start in range(0, max(n_s, 1), block):
+        x, y, m, c, _ = _block(problem, rows, start, min(start + block, n_s))
+        eps = (forward(nets, x) - y) * m[..., None] * c.sqrt()[:, None, :]
+        part = (eps**2).sum((1, 2))
+        total = part if total is None else total + part
+    mask, weight = (problem.sample_mask, problem.out_weight) if rows is None else (
+        problem.sample_mask[rows], problem.out_weight[rows])
+    denom = mask.sum(1) * weight.sum(1)
+    return total / denom.clamp_min(1e-300)
 
 
 def _take(nets: Nets, idx: torch.Tensor) -> Nets:
@@ -239,20 +283,19 @@ class _Normal:
         return _Normal(**out)
 
 
-def _sample_sums(nets: Nets, problem: Problem, start: int, stop: int) -> tuple[torch.Tensor, ...]:
+def _sample_sums(nets: Nets, problem: Problem, rows: torch.Tensor | None, start: int, stop: int
+                 ) -> tuple[torch.Tensor, ...]:
     """The sample sums of `_normal_equations` over samples [start, stop): g_v, g_u, BᵀB (before
     the output-weight factor), gram, e, cost."""
-    x = problem.x[:, start:stop]
-    m = problem.sample_mask[:, start:stop]
-    c = problem.out_weight
+    x, y, m, c, in_mask = _block(problem, rows, start, stop)
     k, n_s, _ = x.shape
     hidden = nets.W1.shape[1]
     a = hidden_activations(nets, x)  # (K, S, M)
     a_t = torch.cat([a, torch.ones_like(a[..., :1])], -1)  # Ã (K, S, M+1)
     x_t = torch.cat([x, torch.ones_like(x[..., :1])], -1)  # X̃ (K, S, I+1)
-    x_t = x_t * torch.cat([problem.in_mask, torch.ones_like(problem.in_mask[:, :1])], -1)[:, None]
+    x_t = x_t * torch.cat([in_mask, torch.ones_like(in_mask[:, :1])], -1)[:, None]
     resid = torch.baddbmm(nets.b2[:, None, :], a, nets.W2.transpose(1, 2))
-    resid = (resid - problem.y[:, start:stop]) * m[..., None]  # R: masked, unweighted
+    resid = (resid - y) * m[..., None]  # R: masked, unweighted
     dsig = a * (1 - a) * m[..., None]  # σ' on real samples
     bmat = (dsig[..., :, None] * x_t[..., None, :]).reshape(k, n_s, -1)  # ∂a_h/∂V[h,i]
     g_u = c[..., None] * torch.bmm(resid.transpose(1, 2), a_t)
@@ -265,22 +308,24 @@ def _sample_sums(nets: Nets, problem: Problem, start: int, stop: int) -> tuple[t
     return g_v, g_u, btb, gram, e, cost
 
 
-def _normal_equations(nets: Nets, problem: Problem, sample_block: int = SAMPLE_BLOCK) -> _Normal:
+def _normal_equations(nets: Nets, problem: Problem, sample_block: int = SAMPLE_BLOCK,
+                      rows: torch.Tensor | None = None) -> _Normal:
     """JᵀJ's pieces and Jᵀε, summed over blocks of `sample_block` samples.
 
+    Network k uses problem row ``rows[k]`` (default k): restarts share one copy of the data.
     Every intermediate is (K, block, ·), so memory stays flat as the dataset grows (issue 18);
     with one block (S ≤ `sample_block`) the numbers are those of a single pass, bit for bit.
     """
     if sample_block < 1:
         raise NNError(f"sample_block must be >= 1, got {sample_block}")
     n_s = problem.x.shape[1]
-    sums = list(_sample_sums(nets, problem, 0, min(sample_block, n_s)))
+    sums = list(_sample_sums(nets, problem, rows, 0, min(sample_block, n_s)))
     for start in range(sample_block, n_s, sample_block):
-        part = _sample_sums(nets, problem, start, min(start + sample_block, n_s))
+        part = _sample_sums(nets, problem, rows, start, min(start + sample_block, n_s))
         sums = [acc + p for acc, p in zip(sums, part, strict=True)]
     g_v, g_u, btb, gram, e, cost = sums
     k, hidden, n_i1 = nets.W1.shape[0], nets.W1.shape[1], nets.W1.shape[2] + 1
-    c = problem.out_weight
+    c = problem.out_weight if rows is None else problem.out_weight[rows]
     wc = torch.einsum("koh,ko,kog->khg", nets.W2, c, nets.W2)  # Uᵀ diag(c) U, hidden part
     wc_big = wc.repeat_interleave(n_i1, 1).repeat_interleave(n_i1, 2)  # over (h, i), (g, j)
     h_vv = btb * wc_big
@@ -484,6 +529,7 @@ def train_lm(
     if combine not in COMBINE_MODES:
         raise NNError(f"combine must be one of {COMBINE_MODES}, got {combine!r}")
     t0 = time.perf_counter()
+    train, val = train.compact(), val.compact()
     k, _, n_in = train.x.shape
     n_out = train.y.shape[2]
     inits = [
@@ -492,13 +538,15 @@ def train_lm(
         for r in range(restarts)
     ]
     nets = Nets(*(torch.cat(parts, 0) for parts in zip(*inits, strict=True)))
-    tr, va = train.repeat(restarts), val.repeat(restarts)
     kk = k * restarts
+    # Restart r of network j reads problem row j: the data is never copied per restart.
+    rows = torch.arange(kk) % k
+    sb = sample_block
     lam = float(weight_decay)
-    ne = _regularised(_normal_equations(nets, tr, sample_block), nets, lam)
+    ne = _regularised(_normal_equations(nets, train, sb, rows), nets, lam)
     mu = mu_init * ne.diag().max(1).values
     nu = torch.full((kk,), 2.0, dtype=DTYPE)
-    best_val = mse(nets, va)
+    best_val = mse(nets, val, rows, sb)
     best_nets = nets
     best_iter = torch.zeros(kk, dtype=torch.long)
     since_best = torch.zeros(kk, dtype=torch.long)
@@ -514,13 +562,12 @@ def train_lm(
             break
         # Only the networks still running are computed (gathered, then scattered back).
         act = torch.nonzero(~done).flatten()
-        ne_a, mu_a, nets_a, tr_a = ne.take(act), mu[act], _take(nets, act), tr.take(act)
+        ne_a, mu_a, nets_a, rows_a = ne.take(act), mu[act], _take(nets, act), rows[act]
         delta, solved = _solve_damped(ne_a, mu_a + lam)
         p = _flatten(nets_a)
         small_step = solved & (delta.norm(dim=1) < eps_step * (p.norm(dim=1) + eps_step))
         candidate = _unflatten(p + delta, hidden, n_in, n_out)
-        ne_new = _regularised(_normal_equations(candidate, tr_a, sample_block), candidate,
-                              lam)
+        ne_new = _regularised(_normal_equations(candidate, train, sb, rows_a), candidate, lam)
         predicted = 0.5 * (delta * ((mu_a[:, None] + lam) * delta - ne_a.gradient())).sum(1)
         rho = (ne_a.cost - ne_new.cost) / predicted.clamp_min(1e-300)
         accept_a = (rho > 0) & torch.isfinite(ne_new.cost) & solved & ~small_step
@@ -543,7 +590,7 @@ def train_lm(
         if callback is not None:
             callback(it, ne.cost.clone(), accept.clone())
         v = best_val.clone()
-        v[act] = mse(_take(nets, act), va.take(act))
+        v[act] = mse(_take(nets, act), val, rows_a, sb)
         better = accept & (v < best_val)
         best_val = torch.where(better, v, best_val)
         best_nets = _select(better, nets, best_nets)
@@ -554,10 +601,10 @@ def train_lm(
             reason[i] = "early_stop"
         done |= stepped | blown | early
         if combine == "average":
-            train_now = mse(average_restarts(nets, restarts), train)
-            val_now = mse(average_restarts(best_nets, restarts), val)
+            train_now = mse(average_restarts(nets, restarts), train, sample_block=sb)
+            val_now = mse(average_restarts(best_nets, restarts), val, sample_block=sb)
         else:
-            train_now, _ = _best_over_restarts(restarts, k, mse(nets, tr))
+            train_now, _ = _best_over_restarts(restarts, k, mse(nets, train, rows, sb))
             val_now, _ = _best_over_restarts(restarts, k, best_val)
         history.append((it, time.perf_counter() - t0, float(train_now.mean()),
                         float(val_now.mean())))
@@ -566,12 +613,12 @@ def train_lm(
     val_best, idx = _best_over_restarts(restarts, k, best_val)
     if combine == "average":
         out = average_restarts(best_nets, restarts)
-        val_best = mse(out, val)
+        val_best = mse(out, val, sample_block=sb)
     else:
         out = _gather_restart(best_nets, idx, restarts, k)
     return TrainResult(
         nets=out,
-        train_mse=mse(out, train),
+        train_mse=mse(out, train, sample_block=sb),
         val_mse=val_best,
         iterations=best_iter.reshape(restarts, k)[idx, torch.arange(k)],
         stop_reason=[reason[int(idx[j]) * k + j] for j in range(k)],
@@ -597,6 +644,7 @@ def train_adam(
     Adam runs; early stopping per network keeps the best validation parameters.
     """
     t0 = time.perf_counter()
+    train, val = train.compact(), val.compact()
     k, _, n_in = train.x.shape
     n_out = train.y.shape[2]
     init = init_nets(k, n_in, n_out, hidden, torch.Generator().manual_seed(seed), init_scale,

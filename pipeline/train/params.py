@@ -42,7 +42,7 @@ class LMParams(Section):
     combine: Literal["best", "average"] = "average"
     weight_decay: float = Field(default=0.0, ge=0.0, le=10.0)  # ridge on every parameter
     # samples per block of the normal-equation sums: bounds memory, not the results
-    sample_block: int = Field(default=512, ge=16, le=1_000_000)
+    sample_block: int = Field(default=64, ge=16, le=1_000_000)
 
 
 class AdamParams(Section):

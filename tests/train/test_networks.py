@@ -296,9 +296,9 @@ def test_normal_equations_never_hold_more_samples_than_a_block(monkeypatch):
     spans = []
     real = nn._sample_sums
 
-    def spy(nets_, problem, start, stop):
+    def spy(nets_, problem, rows, start, stop):
         spans.append(stop - start)
-        return real(nets_, problem, start, stop)
+        return real(nets_, problem, rows, start, stop)
 
     monkeypatch.setattr(nn, "_sample_sums", spy)
     nn._normal_equations(nets, pb, sample_block=128)
@@ -322,3 +322,45 @@ def test_sample_block_must_be_positive():
     nets = nn.init_nets(3, 3, 5, 4, torch.Generator().manual_seed(3), 0.7, pb.in_mask)
     with pytest.raises(nn.NNError, match="sample_block"):
         nn._normal_equations(nets, pb, sample_block=0)
+
+
+def test_rows_share_one_copy_of_the_data_bit_for_bit():
+    """Restarts read their network's row instead of a repeated copy: the same numbers."""
+    pb, _ = _problem(s=50, seed=8, s_pad=5)
+    r, k = 3, pb.x.shape[0]
+    nets = nn.init_nets(r * k, 3, 5, 4, torch.Generator().manual_seed(8), 0.7,
+                        pb.in_mask.repeat(r, 1))
+    rows = torch.arange(r * k) % k
+    copied = nn._normal_equations(nets, pb.repeat(r), 16)
+    shared = nn._normal_equations(nets, pb, 16, rows)
+    for name in nn._Normal._FIELDS:
+        assert torch.equal(getattr(shared, name), getattr(copied, name)), name
+    assert torch.equal(nn.mse(nets, pb, rows), nn.mse(nets, pb.repeat(r)))
+    torch.testing.assert_close(nn.mse(nets, pb, rows, 7), nn.mse(nets, pb.repeat(r)),
+                               rtol=1e-13, atol=0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 1000), drop=st.floats(0.0, 0.9))
+def test_compact_problem_has_the_same_losses_without_the_masked_samples(seed, drop):
+    """A part's problem, compacted: each network keeps exactly its real samples, in order,
+    and every loss and normal-equation sum is the same up to rounding."""
+    pb, _ = _problem(s=40, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    mask = (torch.rand(pb.sample_mask.shape, generator=g, dtype=F64) >= drop).to(F64)
+    mask[:, 0] = 1
+    pb = nn.Problem(pb.x, pb.y, mask, pb.out_weight, pb.in_mask)
+    small = pb.compact()
+    assert small.x.shape[1] == int(mask.sum(1).max())
+    for k in range(mask.shape[0]):
+        real = mask[k] > 0
+        n = int(real.sum())
+        assert torch.equal(small.x[k, :n], pb.x[k, real])
+        assert torch.equal(small.y[k, :n], pb.y[k, real])
+        assert small.sample_mask[k, :n].eq(1).all() and small.sample_mask[k, n:].eq(0).all()
+    nets = nn.init_nets(3, 3, 5, 4, torch.Generator().manual_seed(seed), 0.7, pb.in_mask)
+    torch.testing.assert_close(nn.mse(nets, small), nn.mse(nets, pb), rtol=1e-13, atol=0)
+    a, b = nn._normal_equations(nets, pb), nn._normal_equations(nets, small)
+    for name in nn._Normal._FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        torch.testing.assert_close(y, x, rtol=1e-12, atol=1e-12 * max(x.abs().max().item(), 1))
