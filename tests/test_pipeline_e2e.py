@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from benchmarks import bench_pipeline
 from pipeline.cli import STAGES
 from tests.helpers.repo import VENV_BIN, copy_repo, run, small_profile
 
@@ -48,6 +49,9 @@ def test_every_stage_writes_outputs_metrics_and_a_verified_recording(repo) -> No
         proc = run([str(VENV_BIN / "rerun"), "rrd", "verify", str(rrd)], repo)
         assert proc.returncode == 0
         assert (repo / "reports" / "logs" / f"{stage}.log").stat().st_size > 0
+    # `make bench`'s rebuild figure is read from these logs' first and last lines.
+    seconds = bench_pipeline.stage_seconds
+    assert all(seconds(repo / "reports" / "logs" / f"{s}.log") >= 0 for s in STAGES)
     trials = (repo / "data/sim/trials.csv").read_text().strip().splitlines()
     assert len(trials) - 1 == 3 * 8 * 2  # three tasks x 8 positions x 2 repetitions
     ingest = json.loads((repo / "reports/ingest.json").read_text())

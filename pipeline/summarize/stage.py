@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     reports = params.paths["reports"]
     setup_stage_logging(STAGE, reports / "logs")
     figures = params.summary.figures
+    # First and last lines bound the stage's time (benchmarks/bench_pipeline.py).
+    log.info("summarising %d headline figures from %s", len(figures), reports)
     metrics = {name: read_json_object(reports / name, SummaryInputError)
                for name in dict.fromkeys(f.file for f in figures)}
     if "ingest.json" not in metrics:
@@ -58,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("not measured (no ground truth): %s", ", ".join(summary["not_measured"]))
     if params.rerun.enabled:
         record(summary, params.seed, reports / "rerun", params.rerun.application_id)
+    log.info("%s written", reports / "summary.json")
     return 0
 
 
