@@ -25,6 +25,12 @@ Schur complement on the hidden-layer block (M(I + 1) unknowns; ~70 for M = 10, I
 batched Cholesky per network. `dense_lm_step` solves the same step with ``torch.func.jacrev``
 Jacobians, for the tests.
 
+Memory and work do not grow with copies of the data: each part's problem is compacted to its
+own samples (`Problem.compact`), the restarts read their network's row of one copy, and every
+sum over samples (JᵀJ, Jᵀε, the MSE) runs in blocks of `SAMPLE_BLOCK` samples (params
+``train.lm.sample_block``), so the (K, block, M(I + 1)) intermediates are the same size at any
+dataset size (issue 18).
+
 Stopping per network (Lourakis): ‖Jᵀε‖∞ < ε₁, ‖δ‖ < ε₂ ‖p‖, N_MAX iterations, or no better
 validation loss in `patience` accepted steps (early stopping); the parameters with the best
 validation loss are returned. Seeded restarts run side by side in the same batch.
@@ -201,7 +207,7 @@ def mse(nets: Nets, problem: Problem, rows: torch.Tensor | None = None,
     total = None
     for start in range(0, max(n_s, 1), block):
         x, y, m, c, _ = _block(problem, rows, start, min(start + block, n_s))
-        eps = (forward(nets, x) - y) * m[..., None] * c.sqrt()[:, None, :]
+        eps = (forward(nets, x) - y) * m[..., None] * c.sqrt()[:, None, :]  # `weighted_residuals`
         part = (eps**2).sum((1, 2))
         total = part if total is None else total + part
     mask, weight = (problem.sample_mask, problem.out_weight) if rows is None else (
