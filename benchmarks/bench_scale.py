@@ -158,9 +158,15 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                     "memory": f"<= {MEMORY_FACTOR} x the 1x peak RSS of the stage's tree"},
         "ran": [f"{k}x {s}" for k, s in ran],
         "stages": table,
-        "machine_note": "2 CPU cores shared with other engineers' jobs while this ran "
-                        "(load_avg_1min_before per row in reports/scale_runs.jsonl)",
+        "machine_note": _load_note(rows),
     }
+
+
+def _load_note(rows: list[dict[str, Any]]) -> str:
+    loads = [r["load_avg_1min_before"] for r in rows]
+    span = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "not recorded"
+    return (f"{os.cpu_count()} CPU cores; 1-minute load before each stage {span} "
+            "(load_avg_1min_before per row in reports/scale_runs.jsonl)")
 
 
 def plot(summary: dict[str, Any], path: Path = PLOT) -> None:
@@ -183,7 +189,10 @@ def plot(summary: dict[str, Any], path: Path = PLOT) -> None:
              title="memory")
     ax_m.set_ylim(bottom=0)
     ax_t.legend(fontsize=8)
-    fig.suptitle("exo-lbd stages vs dataset size (2 shared CPU cores)", fontsize=10)
+    for ax in (ax_t, ax_m):
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    fig.suptitle(f"exo-lbd stages vs dataset size ({summary['machine_note'].split(';')[0]})",
+                 fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
