@@ -465,15 +465,7 @@ def link_params_torch(
     arm: ArmInertia = DE_LEVA_MALE,
 ) -> LinkParams:
     """`link_params` as float64 torch tensors, whatever the input type (e.g. lengths (B,))."""
-    import torch
-
-    return link_params(
-        torch.as_tensor(upper_arm, dtype=torch.float64),
-        torch.as_tensor(forearm, dtype=torch.float64),
-        torch.as_tensor(body_mass_kg, dtype=torch.float64),
-        exo,
-        arm,
-    )
+    return link_params(*_float64_tensors(upper_arm, forearm, body_mass_kg), exo, arm)
 
 
 def link_components_torch(
@@ -484,15 +476,13 @@ def link_components_torch(
     arm: ArmInertia = DE_LEVA_MALE,
 ) -> LinkComponents:
     """`link_components` of float64 torch lengths, whatever the input type (e.g. (B, 1))."""
+    return link_components(*_float64_tensors(upper_arm, forearm, body_mass_kg), exo, arm)
+
+
+def _float64_tensors(*values: Any) -> tuple[Any, ...]:
     import torch
 
-    return link_components(
-        torch.as_tensor(upper_arm, dtype=torch.float64),
-        torch.as_tensor(forearm, dtype=torch.float64),
-        torch.as_tensor(body_mass_kg, dtype=torch.float64),
-        exo,
-        arm,
-    )
+    return tuple(torch.as_tensor(v, dtype=torch.float64) for v in values)
 
 
 def link_inertials(
