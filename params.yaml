@@ -245,7 +245,7 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
     restarts: 8              # seeded restarts, each early-stopped on validation
     combine: average         # average: the restarts' mean (one net of restarts x hidden) | best
     weight_decay: 0.0        # ridge on every parameter (0: plain least squares, the paper's)
-    sample_block: 64         # samples per block of the J^T J sums: flat memory at any size; 64 was fastest of 32-4096
+    sample_block: 64         # samples per block of the J^T J sums: flat memory at any size; 64 was fastest of 32-4096 at 4x
   adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
   rerun_test_trials: 3       # test trials per task recorded in reports/rerun/train.rrd
 

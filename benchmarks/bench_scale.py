@@ -191,8 +191,7 @@ def plot(summary: dict[str, Any], path: Path = PLOT) -> None:
     ax_t.legend(fontsize=8)
     for ax in (ax_t, ax_m):
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    fig.suptitle(f"exo-lbd stages vs dataset size ({summary['machine_note'].split(';')[0]})",
-                 fontsize=10)
+    fig.suptitle(f"exo-lbd stages vs dataset size ({os.cpu_count()} CPU cores)", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -3,8 +3,9 @@
 Uses the pipeline's own `data/fit/` + `data/interim/meta/episodes.parquet` when they exist (run
 from the repository root), else a synthetic dataset of the default protocol's size (41/15/25
 positions x 5 repetitions, 20 kernels) from the tests' generator; `dataset` says which.
-Also times one LM step of the Schur-complement solver against the dense ``torch.func.jacrev``
-normal equations on the same networks.
+The LM also runs with its sums over samples in one pass (``sample_block`` = all samples), the
+baseline of the blocked sums' speed. Also times one LM step of the Schur-complement solver
+against the dense ``torch.func.jacrev`` normal equations on the same networks.
 """
 
 from __future__ import annotations
@@ -51,6 +52,11 @@ def run() -> dict:
     lm1 = nn.train_lm(tr, va, p.hidden, params.seed, 1, p.lm.max_iter, p.lm.eps_grad,
                       p.lm.eps_step, p.lm.mu_init, p.lm.patience, p.init_scale,
                       p.lm.weight_decay, sample_block=p.lm.sample_block)
+    # The same LM with its sums over samples in one pass (the baseline of sample_block).
+    lm_one_pass = nn.train_lm(tr, va, p.hidden, params.seed, p.lm.restarts, p.lm.max_iter,
+                              p.lm.eps_grad, p.lm.eps_step, p.lm.mu_init, p.lm.patience,
+                              p.init_scale, p.lm.weight_decay, combine=p.lm.combine,
+                              sample_block=max(int(tr.x.shape[1]), 1))
     adam = nn.train_adam(tr, va, p.hidden, params.seed, p.adam.lr, p.adam.max_epochs,
                          p.adam.patience, p.init_scale)
 
@@ -79,6 +85,10 @@ def run() -> dict:
         "lm_restarts": p.lm.restarts,
         "lm_iterations": len(lm.history),
         "lm_val_mse": float(lm.val_mse.mean()),
+        "lm_sample_block": p.lm.sample_block,
+        "lm_one_pass_wall_s": lm_one_pass.wall_s,
+        "lm_one_pass_val_mse": float(lm_one_pass.val_mse.mean()),
+        "ratio_lm_blocked_over_one_pass_wall": lm.wall_s / lm_one_pass.wall_s,
         "lm_single_restart_wall_s": lm1.wall_s,
         "lm_single_restart_val_mse": float(lm1.val_mse.mean()),
         "adam_wall_s": adam.wall_s,

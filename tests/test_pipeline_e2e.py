@@ -49,9 +49,10 @@ def test_every_stage_writes_outputs_metrics_and_a_verified_recording(repo) -> No
         proc = run([str(VENV_BIN / "rerun"), "rrd", "verify", str(rrd)], repo)
         assert proc.returncode == 0
         assert (repo / "reports" / "logs" / f"{stage}.log").stat().st_size > 0
-    # `make bench`'s rebuild figure is read from these logs' first and last lines.
-    seconds = bench_pipeline.stage_seconds
-    assert all(seconds(repo / "reports" / "logs" / f"{s}.log") >= 0 for s in STAGES)
+    # `make bench`'s rebuild figure is read from these logs' first and last lines (it raises on
+    # a log with fewer than two).
+    for stage in STAGES:
+        bench_pipeline.stage_seconds(repo / "reports" / "logs" / f"{stage}.log")
     trials = (repo / "data/sim/trials.csv").read_text().strip().splitlines()
     assert len(trials) - 1 == 3 * 8 * 2  # three tasks x 8 positions x 2 repetitions
     ingest = json.loads((repo / "reports/ingest.json").read_text())

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -179,8 +180,12 @@ def _unflatten(p: torch.Tensor, hidden: int, n_in: int, n_out: int) -> Nets:
 
 def weighted_residuals(nets: Nets, problem: Problem) -> torch.Tensor:
     """ε (K, S, O) = sqrt(c_o) m_s (f(x_s) − y_s)."""
-    r = forward(nets, problem.x) - problem.y
-    return r * problem.sample_mask[..., None] * problem.out_weight.sqrt()[:, None, :]
+    return _residuals(nets, problem.x, problem.y, problem.sample_mask, problem.out_weight)
+
+
+def _residuals(nets: Nets, x: torch.Tensor, y: torch.Tensor, m: torch.Tensor, c: torch.Tensor
+               ) -> torch.Tensor:
+    return (forward(nets, x) - y) * m[..., None] * c.sqrt()[:, None, :]
 
 
 def _block(problem: Problem, rows: torch.Tensor | None, start: int, stop: int
@@ -202,18 +207,27 @@ def mse(nets: Nets, problem: Problem, rows: torch.Tensor | None = None,
     Network k is scored on problem row ``rows[k]`` (default k), so restarts share one copy of
     the data; samples are summed in blocks of `sample_block` (default: all at once).
     """
-    n_s = problem.x.shape[1]
-    block = n_s if sample_block is None else max(int(sample_block), 1)
-    total = None
-    for start in range(0, max(n_s, 1), block):
-        x, y, m, c, _ = _block(problem, rows, start, min(start + block, n_s))
-        eps = (forward(nets, x) - y) * m[..., None] * c.sqrt()[:, None, :]  # `weighted_residuals`
-        part = (eps**2).sum((1, 2))
-        total = part if total is None else total + part
-    mask, weight = (problem.sample_mask, problem.out_weight) if rows is None else (
-        problem.sample_mask[rows], problem.out_weight[rows])
-    denom = mask.sum(1) * weight.sum(1)
-    return total / denom.clamp_min(1e-300)
+    def squares(start: int, stop: int) -> tuple[torch.Tensor]:
+        x, y, m, c, _ = _block(problem, rows, start, stop)
+        return ((_residuals(nets, x, y, m, c) ** 2).sum((1, 2)),)
+
+    (total,) = _sum_over_blocks(problem.x.shape[1], sample_block, squares)
+    denom = problem.sample_mask.sum(1) * problem.out_weight.sum(1)
+    return total / (denom if rows is None else denom[rows]).clamp_min(1e-300)
+
+
+def _sum_over_blocks(n_samples: int, block: int | None, part: Callable[[int, int], tuple]
+                     ) -> list[torch.Tensor]:
+    """Σ over the blocks [start, start + block) of the tensors `part(start, stop)` returns
+    (block None: one block of all samples). With one block, exactly `part(0, n_samples)`."""
+    block = max(n_samples, 1) if block is None else block
+    if block < 1:
+        raise NNError(f"sample_block must be >= 1, got {block}")
+    sums = list(part(0, min(block, n_samples)))
+    for start in range(block, n_samples, block):
+        sums = [acc + p for acc, p in zip(sums, part(start, min(start + block, n_samples)),
+                                          strict=True)]
+    return sums
 
 
 def _take(nets: Nets, idx: torch.Tensor) -> Nets:
@@ -322,14 +336,9 @@ def _normal_equations(nets: Nets, problem: Problem, sample_block: int = SAMPLE_B
     Every intermediate is (K, block, ·), so memory stays flat as the dataset grows (issue 18);
     with one block (S ≤ `sample_block`) the numbers are those of a single pass, bit for bit.
     """
-    if sample_block < 1:
-        raise NNError(f"sample_block must be >= 1, got {sample_block}")
-    n_s = problem.x.shape[1]
-    sums = list(_sample_sums(nets, problem, rows, 0, min(sample_block, n_s)))
-    for start in range(sample_block, n_s, sample_block):
-        part = _sample_sums(nets, problem, rows, start, min(start + sample_block, n_s))
-        sums = [acc + p for acc, p in zip(sums, part, strict=True)]
-    g_v, g_u, btb, gram, e, cost = sums
+    g_v, g_u, btb, gram, e, cost = _sum_over_blocks(
+        problem.x.shape[1], sample_block,
+        lambda start, stop: _sample_sums(nets, problem, rows, start, stop))
     k, hidden, n_i1 = nets.W1.shape[0], nets.W1.shape[1], nets.W1.shape[2] + 1
     c = problem.out_weight if rows is None else problem.out_weight[rows]
     wc = torch.einsum("koh,ko,kog->khg", nets.W2, c, nets.W2)  # Uᵀ diag(c) U, hidden part
@@ -547,7 +556,7 @@ def train_lm(
     kk = k * restarts
     # Restart r of network j reads problem row j: the data is never copied per restart.
     rows = torch.arange(kk) % k
-    sb = sample_block
+    sb = sample_block  # short name: it goes to every sum below
     lam = float(weight_decay)
     ne = _regularised(_normal_equations(nets, train, sb, rows), nets, lam)
     mu = mu_init * ne.diag().max(1).values
