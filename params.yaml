@@ -247,6 +247,7 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
     weight_decay: 0.0        # ridge on every parameter (0: plain least squares, the paper's)
     sample_block: 64         # samples per block of the J^T J sums: flat memory at any size; 64 was fastest of 32-4096 at 4x
   adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
+  reference_gp: {enabled: true, optimizer_restarts: 2}   # comparison only: a GP of the goal, same split and scoring
   rerun_test_trials: 3       # test trials per task recorded in reports/rerun/train.rrd
 
 planner:                     # the runtime planner (pipeline/planner), used by train, evaluate, export
@@ -365,6 +366,10 @@ summary:                     # headline figures (reports/summary.json), each bes
     - {name: fit_rmse_deg_median, file: fit.json, key: rmse_deg_median, op: "<=", target: 0.3, unit: deg}
     - {name: train_goal_error_deg_median, file: train.json, key: summary.goal_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg}
     - {name: train_goal_error_deg_p95, file: train.json, key: summary.goal_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg}
+    # The same target for a Gaussian-process reference learner on the same split (train.json: goal_reference):
+    # whether the networks or the data fall short (docs/generalisation.md).
+    - {name: train_goal_gp_reference_deg_median, file: train.json, key: summary.goal_gp_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg, reference: true}
+    - {name: train_goal_gp_reference_deg_p95, file: train.json, key: summary.goal_gp_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg, reference: true}
     - {name: train_adaptation_mm_max, file: train.json, key: summary.adaptation_error_mm_max, op: "<=", target: 10.0, unit: mm}
     - {name: train_adaptation_false_refusals, file: train.json, key: summary.adaptation_false_refusals, op: "==", target: 0}
     - {name: dmp_success_ca_pct, file: evaluation.json, key: ca_success_rate.dmp, op: ">=", target: 100.0, unit: "%"}

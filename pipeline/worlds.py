@@ -174,6 +174,7 @@ def aggregate(summaries: Mapping[str, Mapping[str, Any]], worlds: Sequence[World
     for world in names:
         for fig, t in (summaries.get(world, {}).get("targets") or {}).items():
             row = figures.setdefault(fig, {"op": t["op"], "unit": t.get("unit", ""),
+                                           "reference": bool(t.get("reference")),
                                            "worlds": {}})
             row["worlds"][world] = {"value": t["value"], "target": t["target"],
                                     "passed": t["passed"]}
@@ -206,7 +207,8 @@ def markdown(agg: Mapping[str, Any]) -> str:
             cells.append("missing" if v is None else
                          f"{v['value']:.4g} {'✓' if v['passed'] else '✗'}")
         target = targets.pop() if len(targets) == 1 else f"{row['op']} (per world)"
-        lines.append(f"| {fig} | {target} {row['unit']} | " + " | ".join(cells) + " |")
+        label = f"{fig} (reference, not counted)" if row.get("reference") else fig
+        lines.append(f"| {label} | {target} {row['unit']} | " + " | ".join(cells) + " |")
     feasible = agg.get("success_where_feasible") or {}
     if feasible:
         lines += ["", "Success by the printed indices where the feasibility sweep finds a posture "

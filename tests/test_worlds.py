@@ -103,6 +103,15 @@ def test_aggregate_puts_worlds_side_by_side_and_flags_missing_ones() -> None:
     json.dumps(agg)  # plain JSON
 
 
+def test_reference_figures_are_labelled_in_the_worlds_table() -> None:
+    summary = _summary(0.5, True)
+    summary["targets"]["gp"] = {"value": 2.0, "op": "<=", "target": 1.0, "unit": "deg",
+                                "passed": False, "reference": True}
+    md = markdown(aggregate({"a": summary}, [World(name="a")]))
+    assert "| gp (reference, not counted) | <= 1 deg | 2 ✗ |" in md
+    assert "| x | <= 1 mm | 0.5 ✓ |" in md
+
+
 def test_feasible_success_pools_the_tasks_by_their_feasible_cases() -> None:
     evaluation = {"feasibility": {"success_where_feasible": {"dmp": {
         "drink": {"n_feasible": 3, "n_infeasible": 1, "success_rate_where_feasible": 100.0},

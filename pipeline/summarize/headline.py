@@ -39,10 +39,12 @@ def headline(metrics: Mapping[str, Any], figures: list[Figure],
     `metrics` maps a metrics file name to its parsed JSON. A figure with ``relative_to`` is
     compared with ``target × value(relative_to)`` (its effective target is reported). Without
     `ground_truth` (real recordings), figures that need it are listed in ``not_measured`` with
-    value and passed None; every other figure must be present.
+    value and passed None; every other figure must be present. ``reference`` figures (another
+    method's) are reported with their pass/fail, listed in ``references`` and left out of the
+    counts and of ``failed``: they are not our result.
     """
     out: dict[str, Any] = {}
-    failed, not_measured = [], []
+    failed, not_measured, references = [], [], []
     for f in figures:
         if f.needs_truth and not ground_truth:
             out[f.name] = {"value": None, "op": f.op, "target": f.target, "unit": f.unit,
@@ -54,12 +56,14 @@ def headline(metrics: Mapping[str, Any], figures: list[Figure],
         target = f.target * (lookup(metrics, f.file, f.relative_to) if f.relative_to else 1.0)
         ok = bool(_OPS[f.op](value, target))
         out[f.name] = {"value": value, "op": f.op, "target": target, "unit": f.unit,
-                       "passed": ok, "source": f"{f.file}:{f.key}"}
-        if not ok:
+                       "passed": ok, "source": f"{f.file}:{f.key}", "reference": f.reference}
+        if f.reference:
+            references.append(f.name)
+        elif not ok:
             failed.append(f.name)
-    n_measured = len(figures) - len(not_measured)
+    n_measured = len(figures) - len(not_measured) - len(references)
     return {"figures": out, "n_passed": n_measured - len(failed), "n_figures": n_measured,
-            "failed": failed, "not_measured": not_measured}
+            "failed": failed, "not_measured": not_measured, "references": references}
 
 
 def flat(summary: Mapping[str, Any]) -> dict[str, float]:

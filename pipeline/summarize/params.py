@@ -27,6 +27,9 @@ class Figure(Section):
     # Scored against the simulation's ground truth: "not measured" (not a failure, not an
     # error) when the recordings carry none, as a lab's real sessions do.
     needs_truth: bool = False
+    # A reference method's figure (e.g. another learner on the same split, scored by the same
+    # code): reported beside ours with its pass/fail, never counted in n_passed / failed.
+    reference: bool = False
 
     @field_validator("name")
     @classmethod

@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = headline(metrics, figures, ground_truth)
     out = {**flat(summary), "n_passed": summary["n_passed"], "n_figures": summary["n_figures"],
            "targets": summary["figures"], "failed": summary["failed"],
-           "not_measured": summary["not_measured"]}
+           "not_measured": summary["not_measured"], "references": summary["references"]}
     (reports / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
     log.info("%d of %d headline figures meet their targets%s", summary["n_passed"],
              summary["n_figures"],
@@ -74,6 +74,8 @@ def table_markdown(summary: dict[str, Any]) -> str:
                          f"{f['source']} |")
             continue
         mark = "pass" if f["passed"] else "**FAIL**"
+        if f.get("reference"):
+            mark = f"reference: {'meets' if f['passed'] else 'misses'} it"
         lines.append(f"| {name} | {f['value']:.4g} {f['unit']} | {f['op']} {f['target']:.4g} | "
                      f"{mark} | {f['source']} |")
     return "\n".join(lines) + "\n"

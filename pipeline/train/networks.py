@@ -938,3 +938,19 @@ def goal_errors(data: NetworkData, pred: torch.Tensor, part: int = 2):
         raise NNError(f"goal errors: no samples in part {part} of any network")
     return pd.concat(rows, ignore_index=True)
 
+
+def goal_error_vs_floor(errors) -> dict[str, float]:
+    """Median and p95 of ``error_vs_position_mean`` of a `goal_errors` frame [deg], the floor of
+    each (`half_normal_quantile` of ``mean_standard_error``) and their ratios: the figures issue
+    16 holds to 1.25 x the floor."""
+    e = np.rad2deg(errors["error_vs_position_mean"].to_numpy(float))
+    se = errors["mean_standard_error"].to_numpy(float)
+    out: dict[str, float] = {"n": len(e)}
+    for name, q in (("median", 0.5), ("p95", 0.95)):
+        value = float(np.quantile(e, q))
+        floor = float(np.rad2deg(half_normal_quantile(se, q)))
+        out[f"{name}_deg"] = value
+        out[f"floor_{name}_deg"] = floor
+        out[f"ratio_{name}"] = value / floor if floor > 0 else math.nan
+    return out
+

@@ -51,6 +51,13 @@ class AdamParams(Section):
     patience: int = Field(default=300, ge=1)
 
 
+class ReferenceGPParams(Section):
+    """The Gaussian-process reference learner of the goal (`pipeline.train.reference`)."""
+
+    enabled: bool = True
+    optimizer_restarts: int = Field(default=2, ge=0, le=20)
+
+
 class TrainParams(Section):
     hidden: int = Field(default=10, ge=1, le=200)  # M, sigmoid hidden neurons
     init_scale: float = Field(default=0.5, gt=0, le=10)  # std of the initial weights
@@ -59,6 +66,7 @@ class TrainParams(Section):
     split: SplitParams = SplitParams()
     lm: LMParams = LMParams()
     adam: AdamParams = AdamParams()
+    reference_gp: ReferenceGPParams = ReferenceGPParams()
     rerun_test_trials: int = Field(default=3, ge=0, le=50)  # per task
 
 

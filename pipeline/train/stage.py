@@ -43,6 +43,7 @@ from pipeline.train import split
 from pipeline.train.errors import TrainInputError
 from pipeline.train.params import SECTIONS
 from pipeline.train.recording import record
+from pipeline.train.reference import gp_goal_predictions
 from pipeline.train.scores import adaptation_report, trajectory_errors
 
 STAGE = "train"
@@ -366,6 +367,16 @@ def main(argv: list[str] | None = None) -> int:
         params.planner.adaptation,
     )
     metrics["time_scale"] = time_scale_figures
+    if p.reference_gp.enabled:
+        metrics["goal_reference"] = goal_reference(data, pred, p.reference_gp, params.seed)
+        gp = metrics["goal_reference"]["gaussian_process"]["test"]
+        metrics["summary"]["goal_gp_error_vs_position_mean_deg_median"] = gp["median_deg"]
+        metrics["summary"]["goal_gp_error_vs_position_mean_deg_p95"] = gp["p95_deg"]
+        log.info("goal error / floor on test, median and p95: networks %.2f / %.2f, "
+                 "GP reference %.2f / %.2f",
+                 metrics["goal_reference"]["networks"]["test"]["ratio_median"],
+                 metrics["goal_reference"]["networks"]["test"]["ratio_p95"],
+                 gp["ratio_median"], gp["ratio_p95"])
     metrics["wall_s"] = time.perf_counter() - t_start
     report = paths["reports"] / f"{STAGE}.json"
     report.parent.mkdir(parents=True, exist_ok=True)
@@ -391,6 +402,27 @@ def main(argv: list[str] | None = None) -> int:
         s["adaptation_false_refusals"],
     )
     return 0
+
+
+def goal_reference(data: nn.NetworkData, pred: torch.Tensor, settings, seed: int
+                   ) -> dict[str, Any]:
+    """The networks' goal error against the position mean beside a Gaussian-process reference
+    learner's (`pipeline.train.reference`) on the same split, scored by the same code, on the
+    validation and test parts: each figure, its floor and their ratio."""
+    t0 = time.perf_counter()
+    train_mask = (data.sample_mask * (data.part == 0).to(nn.DTYPE)).numpy()
+    gp_goal = gp_goal_predictions(data.x.numpy(), data.y[..., 0].numpy(), train_mask,
+                                  data.in_mask.numpy(), data.position.numpy(),
+                                  settings.optimizer_restarts, seed)
+    gp_pred = torch.zeros_like(data.y)
+    gp_pred[..., 0] = torch.as_tensor(gp_goal)
+    out: dict[str, Any] = {}
+    for name, prediction in (("networks", pred), ("gaussian_process", gp_pred)):
+        out[name] = {part: nn.goal_error_vs_floor(nn.goal_errors(data, prediction, i))
+                     for i, part in ((1, "val"), (2, "test"))}
+    out["gaussian_process"]["kernel"] = "constant x anisotropic RBF + white noise, ML-II"
+    out["gaussian_process"]["wall_s"] = time.perf_counter() - t0
+    return out
 
 
 def build_report(

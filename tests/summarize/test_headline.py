@@ -57,3 +57,16 @@ def test_truth_scored_figures_are_not_measured_without_ground_truth() -> None:
     assert flat(s) == {"abs": 1.40}
     with pytest.raises(SummaryInputError, match=r"no key 'summary\.absent'"):
         headline(METRICS, figures, ground_truth=True)  # with truth a missing key is an error
+
+
+def test_reference_figures_are_reported_but_never_counted() -> None:
+    """Another method's figure stands beside ours with its pass/fail; it cannot raise our
+    count (a passing reference) or hide in our failures (a failing one)."""
+    figures = [fig(name="ours", target=1.0), fig(name="ref_pass", target=2.0, reference=True),
+               fig(name="ref_fail", target=1.0, reference=True)]
+    s = headline(METRICS, figures)
+    assert s["n_figures"] == 1 and s["n_passed"] == 0 and s["failed"] == ["ours"]
+    assert s["references"] == ["ref_pass", "ref_fail"]
+    assert s["figures"]["ref_pass"]["passed"] and not s["figures"]["ref_fail"]["passed"]
+    assert s["figures"]["ref_pass"]["reference"] and not s["figures"]["ours"]["reference"]
+    assert set(flat(s)) == {"ours", "ref_pass", "ref_fail"}

@@ -204,3 +204,22 @@ def test_recording_opens_on_the_loss_curves_and_has_a_tab_per_test_trial(run):
     tabs = blueprint.containers[root["contents"][0]]
     assert blueprint.containers[tabs["active_tab"]]["name"] == "loss curves"
     assert len(tabs["contents"]) >= 2
+
+
+def test_the_networks_goal_error_stands_beside_a_gp_reference_on_the_same_split(run):
+    """Same split, same scoring: the networks' test figures in `goal_reference` are the
+    headline's, and the GP reference's floors are the networks' (the floor is the data's)."""
+    rep = json.loads((run / "reports/train.json").read_text())
+    ref, s = rep["goal_reference"], rep["summary"]
+    nets, gp = ref["networks"], ref["gaussian_process"]
+    assert nets["test"]["median_deg"] == pytest.approx(s["goal_error_vs_position_mean_deg_median"])
+    assert nets["test"]["p95_deg"] == pytest.approx(s["goal_error_vs_position_mean_deg_p95"])
+    assert nets["test"]["floor_median_deg"] == pytest.approx(
+        s["goal_vs_position_mean_floor_deg_median"])
+    for part in ("val", "test"):
+        assert gp[part]["n"] == nets[part]["n"] > 0
+        for q in ("median", "p95"):
+            assert gp[part][f"floor_{q}_deg"] == nets[part][f"floor_{q}_deg"]
+            assert gp[part][f"ratio_{q}"] == pytest.approx(
+                gp[part][f"{q}_deg"] / gp[part][f"floor_{q}_deg"])
+    assert s["goal_gp_error_vs_position_mean_deg_p95"] == gp["test"]["p95_deg"]
