@@ -51,7 +51,8 @@ def gp_goal_predictions(
     Returns
     -------
     (K, S) predicted goal [rad] at every sample's own context (padding rows are meaningless).
-    A network whose inputs are all constant on its training samples predicts their mean goal.
+    A network whose inputs are all constant on its training samples, or with a single training
+    position, predicts their mean goal.
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
@@ -71,19 +72,17 @@ def gp_goal_predictions(
     pred = np.empty_like(goal)
     for k in range(x.shape[0]):
         rows = train[k]
-        if rows.sum() < 2:
-            raise NNError(f"GP reference: network {k} has {int(rows.sum())} training samples")
+        if not rows.any():
+            raise NNError(f"GP reference: network {k} has no training samples")
         xk = x[k][:, inputs[k]]
         mean, std = xk[rows].mean(0), xk[rows].std(0)
         active = std > MIN_INPUT_STD
-        if not active.any():
+        ids, inverse, counts = np.unique(position[k, rows], return_inverse=True,
+                                         return_counts=True)
+        if not active.any() or len(ids) < 2:
             pred[k] = goal[k, rows].mean()
             continue
         z = (xk[:, active] - mean[active]) / std[active]
-        ids, inverse, counts = np.unique(position[k, rows], return_inverse=True,
-                                         return_counts=True)
-        if len(ids) < 2:
-            raise NNError(f"GP reference: network {k} has one training position")
         z_mean = np.stack([np.bincount(inverse, z[rows][:, i]) / counts
                            for i in range(z.shape[1])], -1)
         g_mean = np.bincount(inverse, goal[k, rows]) / counts

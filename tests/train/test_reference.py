@@ -64,12 +64,16 @@ def test_bad_shapes_and_too_few_samples_are_refused():
         gp_goal_predictions(x[..., 0], goal, train, in_mask, pos)
     with pytest.raises(NNError, match="in_mask"):
         gp_goal_predictions(x, goal, train, in_mask[:, :2], pos)
+    with pytest.raises(NNError, match="no training samples"):
+        gp_goal_predictions(x, goal, np.zeros_like(train), in_mask, pos)
+
+
+def test_a_single_training_position_predicts_its_mean():
+    x, goal, _, train, in_mask, pos = _smooth_world(k=1)
     one = np.zeros_like(train)
-    one[0, 0] = 1
-    with pytest.raises(NNError, match="1 training samples"):
-        gp_goal_predictions(x, goal, one, in_mask, pos)
-    with pytest.raises(NNError, match="one training position"):
-        gp_goal_predictions(x, goal, train, in_mask, np.zeros_like(pos))
+    one[0, :5] = 1  # the five repetitions of position 0
+    pred = gp_goal_predictions(x, goal, one, in_mask, pos)
+    np.testing.assert_allclose(pred, goal[0, :5].mean(), rtol=0, atol=1e-15)
 
 
 def test_goal_error_vs_floor_ratios_match_the_half_normal_floor():
