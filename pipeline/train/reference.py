@@ -7,8 +7,9 @@ through five noisy repetitions) is answered here by a different, well-understood
 same split, scored by the same code (`networks.goal_errors`): per (subtask, joint) a GP with a
 constant x anisotropic RBF kernel plus white noise, hyperparameters by maximum marginal
 likelihood (scikit-learn's `GaussianProcessRegressor`). With its hyperparameters fitted, a GP is
-close to the best smoother of a smooth map from noisy samples; if it misses the target too, the
-target is beyond what the data determine, and no setting of the networks is to be tuned for it.
+close to the best smoother of a smooth map from noisy samples: where it misses the target too,
+that is evidence the target is set by the data (how many positions were demonstrated), not by
+the networks, and a setting of the networks tuned to pass it would be tuned to one draw.
 
 Only the goal Q is learnt (the DMP weights are not compared); the GP is never part of the
 planner.
@@ -34,7 +35,8 @@ def gp_goal_predictions(
     variance of that mean (the pooled within-position variance of the goal / its repetition
     count) as the observation noise, plus a white-noise term for what the kernel cannot fit.
     For Gaussian repetition noise at one context the mean is a sufficient statistic, so this
-    is the GP of the individual demonstrations at a cost set by the positions, not by the
+    is the GP of the individual demonstrations (up to the small scatter of the measured object
+    positions across repetitions, averaged here) at a cost set by the positions, not by the
     repetitions (a lab's sixteen-fold dataset repeats the same positions).
 
     Parameters
