@@ -519,17 +519,19 @@ def linear_rollout_maps(
         plan cut there still moves (median 0.014 rad/s on the default data); continuing the
         forcing past s = 1 is no remedy, as the normalised kernels far from every centre
         switch between underflow and one kernel, which jolts the velocity.
-    zero_start_acceleration : add the decaying term ``-exp(-α_q s / 2) (α_q β_q (g - q0) +
-        f(x=1))`` to the forcing (off with it past `forcing_end`), so that every plan starts
-        from rest with zero acceleration whatever q0, g and k·w are. Without it the start
-        acceleration is ``(α_q β_q (g - q0) + f(1)) / τ²``, which vanishes only where the
-        weights and the goal match a demonstration that started at rest: a new start or goal
-        (an adapted goal, the rest posture, a joint whose forcing is scaled by a fixed
-        amplitude) jerks the arm at t = 0. The idea is Hoffmann, Pastor, Park & Schaal's
+    zero_start_acceleration : add the decaying term ``-exp(-α_q s / 2) (α_q β_q (g - q0)
+        - α_q q′0 + f(x=1))`` to the forcing (off with it past `forcing_end`), so that every
+        plan starts with zero acceleration whatever q0, q′0, g and k·w are. Without it the
+        start acceleration is ``(α_q β_q (g - q0) - α_q q′0 + f(1)) / τ²``, which vanishes only
+        where the weights and the goal match a demonstration that started at rest: a new start
+        or goal (an adapted goal, the rest posture, a joint whose forcing is scaled by a fixed
+        amplitude) jerks the arm at t = 0, and a replan from a moving state brakes at once
+        (the damping: ``α_q q̇0 / τ``, 31 rad/s² at 1 rad/s for τ = 0.8 s, which the envelope's
+        acceleration check could refuse). The idea is Hoffmann, Pastor, Park & Schaal's
         (ICRA 2009) ``-K (g - x0) s``, here also cancelling f(1), and decaying at the
         transformation system's own rate α_q / 2 rather than the phase's α_x: with the phase
         (x(1) = e^{-α_x} = 0.01) the term's slow response was still moving after the settle
-        tail. It is linear in (q0, g, k·w), so the maps keep their shape.
+        tail. It is linear in (q0, q′0, g, k·w), so the maps keep their shape.
 
     Returns
     -------
@@ -565,7 +567,7 @@ def linear_rollout_maps(
         if not zero_start_acceleration:
             return np.concatenate([gain[:3], kernels(x)])
         ab, fade = c.alpha_q * c.beta_q, np.exp(-0.5 * c.alpha_q * si)
-        return np.concatenate([[ab * fade, ab * (1.0 - fade), 0.0],
+        return np.concatenate([[ab * fade, ab * (1.0 - fade), c.alpha_q * fade],
                                kernels(x) - fade * phi_start])
 
     def deriv(pos: np.ndarray, vel: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

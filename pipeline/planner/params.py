@@ -60,9 +60,10 @@ class PlannerParams(Section):
     # After the DMP phase ends (t = τ), the plan goes on for settle_fraction · τ with the
     # forcing term off, so it ends at rest (`build_planner`); 0: it ends at t = τ, still moving.
     settle_fraction: float = Field(default=0.3, ge=0.0, le=4.0)
-    # Every plan from rest starts with zero acceleration whatever its start and goal (a
+    # Every plan starts with zero acceleration whatever its start, start velocity and goal (a
     # phase-decaying term added to the forcing, `dmp.linear_rollout_maps`); false: eq. 1 as
-    # printed, whose start acceleration jumps wherever the start or goal is not a demonstrated one.
+    # printed, whose start acceleration jumps wherever the start or goal is not a demonstrated
+    # one, and which brakes a replan from a moving state at once.
     zero_start_acceleration: bool = True
     time_scale: TimeScaleParams = TimeScaleParams()
     adaptation: AdaptationParams = AdaptationParams()

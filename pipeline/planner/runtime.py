@@ -511,6 +511,10 @@ class Planner(torch.nn.Module):
         forcing = torch.where(planned, rows_sum(pos, nb, n_rows), last[:, nb:].sum(1)[..., None])
         lam = self._guard(base, forcing)[..., None]  # (5, B, 1)
         q = base + forcing * lam
+        # The held samples are the last planned one bit for bit (`last`'s sums, summed in
+        # another order, differ from it by rounding; they only feed the guard).
+        end = (n_valid - 1)[None, :, None].expand(q.shape[0], -1, 1)
+        q = torch.where(planned, q, q.gather(2, end))
         qd_raw = rows_sum(vel, 0, nb) + rows_sum(vel, nb, n_rows) * lam
         qd = torch.where(planned, qd_raw / self.tau[idx][None, :, None], 0.0)
         return q.permute(1, 2, 0), qd.permute(1, 2, 0)

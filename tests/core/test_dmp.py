@@ -450,3 +450,19 @@ def test_zero_start_acceleration_leaves_a_rollout_that_already_starts_at_rest_un
     q_zero, v_zero = dmp.apply_rollout(zero, q0, g, w[None], 1.0)
     np.testing.assert_allclose(q_zero, q_free, rtol=0, atol=1e-10)
     np.testing.assert_allclose(v_zero, v_free, rtol=0, atol=1e-8)
+
+
+def test_zero_start_acceleration_also_holds_from_a_moving_start():
+    """The start-velocity response E (q(0) = 0, q′(0) = 1): eq. 1 brakes it at once, q″(0) =
+    −α_q; with `zero_start_acceleration` q″(0) = 0 and its first velocity step is the ramp
+    ½ (α_q β_q + α_q²/2) h² (the derivative of the acceleration at 0 is −α_q β_q − α_q²/2).
+    Either way the response comes back to rest at 0 (the term decays with the forcing's end)."""
+    _, s, free, zero = _zero_start_maps()
+    h = s[1]
+    assert zero.dE[0] == free.dE[0] == 1.0 and zero.E[0] == free.E[0] == 0.0
+    np.testing.assert_allclose((free.dE[1] - 1.0) / h, -C.alpha_q, rtol=0.05)
+    ramp = 0.5 * (C.alpha_q * C.beta_q + C.alpha_q**2 / 2) * h
+    assert abs((zero.dE[1] - 1.0) / h) <= 1.1 * ramp
+    assert abs((zero.dE[1] - 1.0) / h) >= 0.9 * ramp  # the ramp's closed form, not just a bound
+    for maps in (free, zero):
+        assert abs(maps.E[-1]) <= 1e-3 * np.abs(maps.E).max() and abs(maps.dE[-1]) <= 1e-2

@@ -548,6 +548,7 @@ def test_the_settle_tail_brings_every_plan_to_rest_and_keeps_the_phase(trained):
         torch.testing.assert_close(q_t[:, :n0], q_s[:, :n0], rtol=0, atol=1e-12)
         assert float(qd_t[:, n1 - 1].abs().max()) <= 0.01, subtask
         assert torch.all(qd_t[:, n1:] == 0)
+        assert torch.equal(q_t[:, n1:], q_t[:, n1 - 1: n1].expand_as(q_t[:, n1:]))  # held exactly
 
 
 def test_zero_start_acceleration_plans_start_without_a_jerk_from_any_start(trained):
@@ -583,6 +584,46 @@ def test_zero_start_acceleration_plans_start_without_a_jerk_from_any_start(train
         assert float(qd_z[:, last].abs().max()) <= 0.01, subtask
         worst_free, worst_zero = max(worst_free, float(acc_f)), max(worst_zero, float(acc_z))
     assert worst_free > 5 * worst_zero  # the free form does jerk at these starts
+
+
+def test_a_replan_from_a_moving_state_starts_without_braking(trained):
+    """A replan from the state (q[k], qd[k]) of a running plan, k random: with
+    `zero_start_acceleration` it starts at that state with zero acceleration, where eq. 1 as
+    printed brakes at once (q̈(0) = (α_q β_q (g − q0) − α_q τ q̇0 + f(1)) / τ²). So the step in
+    acceleration at the replan is at most the running plan's own acceleration there (plus the
+    first step's ramp), which the envelope already accepted, instead of the damping's
+    α_q q̇0 / τ on top."""
+    kw = dict(rate_hz=200.0, mode="swivel", settle_fraction=0.3)
+    free = build_planner(trained["basis"], trained["networks"], trained["scene"], **kw)
+    zero = build_planner(trained["basis"], trained["networks"], trained["scene"], **kw,
+                         zero_start_acceleration=True)
+    rng = np.random.default_rng(3)
+    steps = {"free": [], "zero": []}
+    for subtask in zero.subtasks:
+        idx, ctx, arms, q0 = _requests(zero, trained, subtask)
+        with torch.no_grad():
+            q, qd, n = zero(idx, ctx, arms, q0)
+        rate = zero.rate_hz
+        k = torch.as_tensor(rng.integers(1, int(n[0]) // 2, len(idx)))
+        rows = torch.arange(len(idx))
+        state_q, state_qd = q[rows, k].clone(), qd[rows, k].clone()
+        assert float(state_qd.abs().max()) > 0.05, subtask  # a moving state
+        old_acc = (qd[rows, k + 1] - qd[rows, k - 1]) * rate / 2  # the running plan's q̈(k)
+        for name, planner in (("free", free), ("zero", zero)):
+            with torch.no_grad():
+                q2, qd2, _ = planner(idx, ctx, arms, state_q, state_qd)
+            torch.testing.assert_close(q2[:, 0], state_q, rtol=0, atol=1e-12)
+            torch.testing.assert_close(qd2[:, 0], state_qd, rtol=0, atol=1e-12)
+            new_acc = (qd2[:, 1] - qd2[:, 0]) * rate  # its first step's mean q̈
+            steps[name].append((new_acc - old_acc).abs())
+            if name == "zero":
+                jerk = ((qd2[:, 2:] - 2 * qd2[:, 1:-1] + qd2[:, :-2]) * rate**2).abs().amax(1)
+                bound = old_acc.abs() + jerk / rate  # q̈(0) = 0, then one step's ramp
+                assert torch.all(steps[name][-1] <= bound + 1e-9), subtask
+    # Eq. 1's step is unbounded by the running plan (148 vs 34 rad/s² here); its typical step
+    # is smaller (median 0.84 vs 1.48 rad/s²: its spring-damper roughly continues the running
+    # plan's own), which the zero start gives up for the bound.
+    assert float(torch.cat(steps["free"]).max()) > 2 * float(torch.cat(steps["zero"]).max())
 
 
 # --- time scaling (pipeline.planner.time_scale): the same path over c·τ, speeds / c ---------
@@ -661,3 +702,22 @@ def test_bad_scales_and_margins_fail_clearly():
     assert scaled_taus([1.0, 2.0], ["1-1", "1-2"], {"1-2": 1.25}) == [1.0, 2.5]
     with pytest.raises(PlannerError, match="margin"):
         calibrate_time_scale(None, None, TS_ARMS, TS_REST, np.ones(5), None, margin=0.0)
+
+
+def test_samples_past_the_end_hold_the_last_planned_sample_exactly(trained):
+    """Past n_valid a plan holds its last sample bit for bit (q) at zero velocity, one row at a
+    time as the exported graph plans, for every subtask, moving starts and the range guard on."""
+    planner, limits, rest = _limited_planner(trained)
+    rng = np.random.default_rng(8)
+    for subtask in planner.subtasks:
+        idx, ctx, arms, _ = _requests(planner, trained, subtask, (0.36, 0.30))
+        q0 = np.clip(rest + rng.normal(0.0, 0.3, (len(idx), 5)), limits[:, 0] + 0.05,
+                     limits[:, 1] - 0.05)
+        qd0 = rng.normal(0.0, 0.3, (len(idx), 5))
+        for b in range(len(idx)):
+            with torch.no_grad():
+                q, qd, n = planner(idx[b:b + 1], ctx[b:b + 1], arms[b:b + 1],
+                                   torch.as_tensor(q0[b:b + 1]), torch.as_tensor(qd0[b:b + 1]))
+            k = int(n[0])
+            assert torch.equal(q[0, k:], q[0, k - 1: k].expand_as(q[0, k:])), (subtask, b)
+            assert torch.all(qd[0, k:] == 0), (subtask, b)
