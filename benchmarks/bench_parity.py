@@ -49,7 +49,7 @@ def _setup() -> dict[str, Any]:
     subtasks = list(planner.subtasks)
     out_dir = paths["planner"]
     manifest = artifact.read_manifest(out_dir)
-    env = SafePlanner(planner, _envelope(manifest), 1.0 / planner.rate_hz).eval()
+    env = SafePlanner(planner, envelope_from_manifest(manifest), 1.0 / planner.rate_hz).eval()
     gca = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     rest = rest_postures(rest_posture_from_params(params, inputs["demos"]), gca)
     plan, n_total = [], 0
@@ -64,7 +64,7 @@ def _setup() -> dict[str, Any]:
             "pt2": out_dir / artifact.PT2_FILE, "aoti": out_dir / artifact.AOTI_FILE}
 
 
-def _envelope(manifest: dict[str, Any]):
+def envelope_from_manifest(manifest: dict[str, Any]):
     """The envelope the artifact was frozen with, from its manifest (JSON floats round-trip)."""
     import numpy as np
 

@@ -486,7 +486,6 @@ class Planner(torch.nn.Module):
         # kernel reads each row's T columns as contiguous vectors instead of gathering them.
         windows = self.maps.unfold(2, self.n_samples, 1)
         pos_col = self.map_offset[idx]  # (B,)
-        last_col = pos_col + n_valid - 1
         c = coeffs.permute(1, 2, 0)  # (5, R, B)
         if _one_subtask(idx):
             # Offline batches (evaluate, export's parity) plan one subtask in every row: its
@@ -505,16 +504,18 @@ class Planner(torch.nn.Module):
         def rows_sum(m: torch.Tensor, first: int, stop: int) -> torch.Tensor:
             return sum(c[:, r, :, None] * m[:, r].to(DTYPE) for r in range(first, stop))
 
-        last = c * self.maps[:, :, last_col].to(DTYPE)  # (5, R, B)
         planned = steps[None, None, :] < n_valid[None, :, None]
-        base = torch.where(planned, rows_sum(pos, 0, nb), last[:, :nb].sum(1)[..., None])
-        forcing = torch.where(planned, rows_sum(pos, nb, n_rows), last[:, nb:].sum(1)[..., None])
+        end = (n_valid - 1)[None, :, None].expand(c.shape[0], -1, 1)
+
+        def held(part: torch.Tensor) -> torch.Tensor:  # (5, B, T), its sample n_valid - 1 on
+            return torch.where(planned, part, part.gather(2, end))
+
+        # Both parts hold their own last planned sample, so q does too, bit for bit, and the
+        # guard sees the held samples as they are planned.
+        base = held(rows_sum(pos, 0, nb))
+        forcing = held(rows_sum(pos, nb, n_rows))
         lam = self._guard(base, forcing)[..., None]  # (5, B, 1)
         q = base + forcing * lam
-        # The held samples are the last planned one bit for bit (`last`'s sums, summed in
-        # another order, differ from it by rounding; they only feed the guard).
-        end = (n_valid - 1)[None, :, None].expand(q.shape[0], -1, 1)
-        q = torch.where(planned, q, q.gather(2, end))
         qd_raw = rows_sum(vel, 0, nb) + rows_sum(vel, nb, n_rows) * lam
         qd = torch.where(planned, qd_raw / self.tau[idx][None, :, None], 0.0)
         return q.permute(1, 2, 0), qd.permute(1, 2, 0)

@@ -551,16 +551,27 @@ def test_the_settle_tail_brings_every_plan_to_rest_and_keeps_the_phase(trained):
         assert torch.equal(q_t[:, n1:], q_t[:, n1 - 1: n1].expand_as(q_t[:, n1:]))  # held exactly
 
 
+_START_PLANNERS: dict[int, tuple] = {}
+
+
+def _eq1_and_zero_start(trained):
+    """The planners with eq. 1 as printed and with `zero_start_acceleration` (200 Hz, swivel,
+    settle tail), built once per trained fixture (building the maps is the slow part)."""
+    key = id(trained)
+    if key not in _START_PLANNERS:
+        kw = dict(rate_hz=200.0, mode="swivel", settle_fraction=0.3)
+        _START_PLANNERS[key] = tuple(
+            build_planner(trained["basis"], trained["networks"], trained["scene"], **kw,
+                          zero_start_acceleration=zero) for zero in (False, True))
+    return _START_PLANNERS[key]
+
+
 def test_zero_start_acceleration_plans_start_without_a_jerk_from_any_start(trained):
     """With `zero_start_acceleration` every subtask's plan from rest starts with zero
     acceleration, from a start that is no demonstrated one (a fixed posture for every
     subtask) and for another arm; eq. 1 as printed jerks there. The first velocity step,
     q̇(dt) − q̇(0) = q̈(0) dt + O(dt²), measures it."""
-    free = build_planner(trained["basis"], trained["networks"], trained["scene"],
-                         rate_hz=200.0, mode="swivel", settle_fraction=0.3)
-    zero = build_planner(trained["basis"], trained["networks"], trained["scene"],
-                         rate_hz=200.0, mode="swivel", settle_fraction=0.3,
-                         zero_start_acceleration=True)
+    free, zero = _eq1_and_zero_start(trained)
     worst_free = worst_zero = 0.0
     for subtask in zero.subtasks:
         idx, ctx, _, q0 = _requests(zero, trained, subtask)
@@ -593,10 +604,7 @@ def test_a_replan_from_a_moving_state_starts_without_braking(trained):
     acceleration at the replan is at most the running plan's own acceleration there (plus the
     first step's ramp), which the envelope already accepted, instead of the damping's
     α_q q̇0 / τ on top."""
-    kw = dict(rate_hz=200.0, mode="swivel", settle_fraction=0.3)
-    free = build_planner(trained["basis"], trained["networks"], trained["scene"], **kw)
-    zero = build_planner(trained["basis"], trained["networks"], trained["scene"], **kw,
-                         zero_start_acceleration=True)
+    free, zero = _eq1_and_zero_start(trained)
     rng = np.random.default_rng(3)
     steps = {"free": [], "zero": []}
     for subtask in zero.subtasks:
