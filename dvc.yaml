@@ -166,7 +166,10 @@ stages:
       - pipeline/core
       - pipeline/planner
       - pipeline/export
-    params: [seed, subject, limits, planner, export, rerun, paths]
+      - controller/include
+      - controller/src
+      - controller/CMakeLists.txt
+    params: [seed, subject, limits, planner, executability, export, rerun, paths]
     outs:
       - ${paths.planner}
       - ${paths.reports}/rerun/export.rrd
@@ -209,6 +212,7 @@ artifacts:
     path: data/planner
     type: model
     desc: >-
-      Frozen NESM + wrist motion planner (torch.export .pt2 and AOTInductor package, safety
-      envelope inside), manifest.json and SHA256SUMS
-    labels: [planner, torch-export, aotinductor, nesm, exoskeleton]
+      NESM + wrist motion planner as a plain, versioned description (manifest.json, the arrays
+      in planner.safetensors, SHA256SUMS) that the C++17 runtime in controller/ executes, safety
+      envelope included
+    labels: [planner, description, safetensors, nesm, exoskeleton]

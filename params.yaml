@@ -172,8 +172,8 @@ ingest:                      # bags + MCAP in, clean trials out (pipeline/ingest
     kalman_backend: numpy    # filterpy = the reference implementation (same numbers, slower)
   clock:
     grid_hz: 200.0
-    max_offset_s: 1.0
-    max_drift_ppm: 100.0     # loggers drift tens of ppm: a steeper slope is noise
+    max_offset_s: null       # null: any offset at which the IMU log covers the trial; or a bound [s]
+    max_drift_ppm: 500.0     # consumer IMUs drift up to a few hundred ppm; a steeper slope is noise
     window_s: 4.0
     max_local_lag_s: 0.02
     min_correlation: 0.6
@@ -320,25 +320,13 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   upper_arm_range_m: null    # null: the GCA-sim range of data/raw/scene/gca_subjects.parquet
   forearm_range_m: null
   arm_length_margin_m: 0.001 # a tape measure's resolution beyond the trained range
-  limit_tolerance: 1.0e-9    # slack on mechanical/velocity limit checks (rounding only)
-  # Executability on every planned sample (DESIGN.md "Scoring and executability"):
-  end_speed_rad_s: 0.01      # the last sample's joint speed: "at rest"
-  start_tolerance_rad: 1.0e-9  # q[0] = q_start, qd[0] = qd_start (rounding only)
-  acceleration_deg_s2: [5000.0, 5000.0, 5000.0, 5000.0, 5000.0]   # sAA..wPS, finite differences
-  sea_peak_nm: [60.0, 60.0, 30.0, 30.0, null]   # paper 2.1.1; wPS not given: unchecked
-  body_mass_kg: 75.0         # human segments of the torque check (de Leva), pipeline.core.dynamics
+  # thresholds and inertias of the envelope: `limits` + `executability` (the one device model)
   replan_state_stride: 10    # states along the trained plans (every Nth sample) may start a replan
-  max_batch: 65536           # .pt2 has a dynamic batch dim; the AOTI package is batch 1
-  aoti: true
-  compile_threads: 1
-  cpu_baseline: x86-64-v3    # AOTI package ISA: x86-64[-v2|-v3|-v4] (portable) or native
-  maps_dtype: float64        # rollout maps as stored; float32 halves them but the range guard amplifies
-                             # their rounding to 2.1e-6 rad (default world) / 1.25e-5 rad (noisy IMU) (docs/artifact.md)
-  parity_tolerance_rad: 1.0e-6            # artifact vs the float64 pipeline (issue 17's decision)
-  parity_velocity_tolerance_rad_s: 1.0e-5
-  parity_chunk: 128          # rows per reference call (the planner gathers per-row rollout maps)
-  parity_jobs: 2             # reference threads, each feeding its own fresh child process
-  parity_pt2_every: 8        # AOTI package on every request; the .pt2 on every 8th batch too
+  parity_tolerance_rad: 1.0e-9            # C++ runtime vs the pipeline's planner, every request
+  parity_velocity_tolerance_rad_s: 1.0e-8
+  parity_chunk: 128          # rows per reference call
+  replan_period_ms: 20.0     # parity's replan set: from the commanded state every 20 ms
+  replan_plans_per_batch: 4  # along the first 4 accepted plans of each parity batch
   rerun_positions_per_task: 2
 
 compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)

@@ -4,7 +4,8 @@
 //                     --q-start Q1..Q5 [--seconds S] [--replan-ms M] [--stack-kib K]
 //
 // A simulated 1 kHz control loop (absolute deadlines, clock_nanosleep) streams the current
-// trajectory; a planning thread (its own stack of K KiB, default exo::kPlanningStackBytes)
+// trajectory; a planning thread (its own stack of K KiB, default 256: plan() keeps its buffers in
+// the thread's exo::Workspace, not on the stack)
 // replans every M ms from the state the loop last commanded (q, qd), and hands the new plan to
 // the loop through a double buffer. The loop never waits on the planner: it only reads an atomic
 // flag and, when a new plan is ready, swaps two indices; it never locks, allocates or calls
@@ -60,7 +61,9 @@ struct Shared {
 
 void* planning_thread(void* arg) {
   auto* sh = static_cast<Shared*>(arg);
+  exo::Workspace ws(*sh->planner);  // this thread's buffers, once
   exo::Trajectory traj;
+  traj.reserve(*sh->planner);
   std::string error;
   while (!sh->stop.load(std::memory_order_acquire)) {
     struct timespec pause = {0, sh->replan_ms * 1000000L};
@@ -80,7 +83,7 @@ void* planning_thread(void* arg) {
       if (sh->state_seq.load(std::memory_order_relaxed) == a) break;
     }
     auto t0 = std::chrono::steady_clock::now();
-    exo::Status s = sh->planner->plan(req, &traj, &error);
+    exo::Status s = sh->planner->plan(req, &ws, &traj, &error);
     auto t1 = std::chrono::steady_clock::now();
     sh->plan_us.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
     if (s == exo::Status::kRefused) {
@@ -127,7 +130,7 @@ int main(int argc, char** argv) {
   }
   Shared sh;
   double seconds = 2.0;
-  std::size_t stack_kib = exo::kPlanningStackBytes / 1024;
+  std::size_t stack_kib = 256;
   std::vector<double> ctx;
   for (int i = 2; i < argc; ++i) {
     const std::string opt = argv[i];
@@ -154,13 +157,14 @@ int main(int argc, char** argv) {
   }
   sh.planner = &planner;
   // The first plan, before the loop starts (from rest).
+  exo::Workspace ws(planner);
   exo::Trajectory first;
-  s = planner.plan(sh.request, &first, &error);
+  s = planner.plan(sh.request, &ws, &first, &error);
   if (s != exo::Status::kOk) {
     std::cerr << "double_buffer: first plan: " << error << "\n";
     return static_cast<int>(s);
   }
-  const std::size_t cap = first.q.size() * 2;
+  const std::size_t cap = static_cast<std::size_t>(planner.t_max() * exo::kJoints);
   for (auto& slot : sh.slots) {
     slot.q.reserve(cap);
     slot.qd.reserve(cap);

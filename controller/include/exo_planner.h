@@ -1,73 +1,68 @@
-// exo_planner: the controller-side library around the frozen exo-lbd planner (data/planner/).
+// exo_planner: the runtime that executes the exo-lbd planner description (data/planner/).
 //
-// One call sequence, no exceptions escaping:
+// Standard C++17 and nothing else at run time (the manifest is parsed with the header-only
+// nlohmann/json at load). One call sequence, no exceptions escaping:
 //
 //   exo::Planner planner;
 //   std::string error;
-//   exo::Status s = planner.open("data/planner", &error);   // CPU check, SHA-256, load
-//   exo::Request req;  ...                                    // fill the five inputs
-//   exo::Trajectory traj;
-//   s = planner.plan(req, &traj, &error);                     // validate, run, decode
+//   exo::Status s = planner.open("data/planner", &error);   // SHA-256, schema, arrays, tables
+//   exo::Workspace ws(planner);                              // per planning thread, once
+//   exo::Trajectory traj;  traj.reserve(planner);            // capacity once
+//   exo::Request req;  ...                                   // fill the five inputs
+//   s = planner.plan(req, &ws, &traj);                       // networks -> adaptation ->
+//                                                            // rollout -> envelope
 //
-// open() checks, in this order and before the package's code is loaded: the manifest's schema,
-// that the running CPU has every feature the package was compiled for (manifest cpu_baseline;
-// a missing one would be SIGILL inside the loader), and the SHA-256 of every artifact file
-// against both the manifest and SHA256SUMS. plan() checks every input (finite numbers are the
-// envelope's business: a NaN is refused by the planner with status bit 1) and turns the
-// planner's status word into reasons, joint and sample. docs/artifact.md is the guide.
-//
-// Threading: open() once, from a non-real-time thread (it reads ~20 MB and dlopens). plan() is
-// not real-time either: call it from a planning thread with at least kPlanningStackBytes of
-// stack, never from the 1 kHz loop; hand its Trajectory to the loop through a double buffer
-// (controller/examples/double_buffer.cpp). One Planner serves one planning thread at a time.
+// open() verifies, before it reads a number: SHA256SUMS strictly formed (a malformed line is an
+// error, not a warning) and listing manifest.json and planner.safetensors, the SHA-256 of every
+// listed file, the arrays file against the manifest too, the schema and its major version, and
+// every array's dtype and shape against the manifest's dims. It then builds the rollout's step
+// tables. A loaded Planner is immutable: plan() is const and may be called from several threads
+// at once, each with its own Workspace. plan() allocates nothing once the Workspace exists and
+// the Trajectory has its capacity (reserve()). docs/artifact.md is the integration guide.
 #pragma once
 
 #include <array>
 #include <cstddef>
 #include <cstdint>
-#include <map>
 #include <memory>
 #include <string>
 #include <vector>
-
-namespace at {
-class Tensor;
-}
 
 namespace exo {
 
 // Return codes of every library call; exo_plan exits with the same numbers.
 enum class Status : int {
   kOk = 0,
-  kRuntimeError = 1,     // the package failed while running, or an unexpected exception
-  kUsage = 2,            // (exo_plan only) bad command line
-  kRefused = 3,          // the planner's safety envelope refused the request (see Trajectory)
-  kBadInput = 4,         // an input of the wrong dtype, shape, batch, layout or device
-  kIntegrity = 5,        // manifest missing/malformed, other schema, a file missing or changed
-  kUnsupportedCpu = 6,   // this CPU lacks a feature the package was compiled for
-  kNotOpen = 7,          // plan() before a successful open()
+  kRuntimeError = 1,  // an unexpected failure (out of memory at open, ...)
+  kUsage = 2,         // (exo_plan only) bad command line
+  kRefused = 3,       // the safety envelope refused the request (Trajectory::status says why)
+  kBadInput = 4,      // a request the API cannot take (null pointer, workspace of another planner)
+  kIntegrity = 5,     // a file missing, malformed or changed; another schema; a bad array
+  kNotOpen = 7,       // plan() before a successful open()
 };
 
 const char* status_name(Status s);
 
-constexpr int kJoints = 5;                    // sAA, sFE, sIE, eFE, wPS
-constexpr int kContext = 6;                   // two objects x (x, y, z), zero-padded
-constexpr std::size_t kPlanningStackBytes = 2048 * 1024;  // real planner: 512 KiB crashes, 1 MiB runs
+constexpr int kJoints = 5;   // sAA, sFE, sIE, eFE, wPS
+constexpr int kContext = 6;  // two objects x (x, y, z), zero-padded
 
 struct Request {
-  std::int64_t subtask_index = -1;                // manifest subtask_table index
-  std::array<double, kContext> context{};         // [m] base frame, context_columns order
-  std::array<double, 2> arm_lengths{};            // upper arm, forearm [m]
-  std::array<double, kJoints> q_start{};          // current joints [rad]
-  std::array<double, kJoints> qd_start{};         // current joint velocities [rad/s]
+  std::int64_t subtask_index = -1;          // manifest subtask_table index
+  std::array<double, kContext> context{};   // [m] base frame, context_columns order
+  std::array<double, 2> arm_lengths{};      // upper arm, forearm [m]
+  std::array<double, kJoints> q_start{};    // current joints [rad]
+  std::array<double, kJoints> qd_start{};   // current joint velocities [rad/s]
 };
 
+class Planner;
+
 struct Trajectory {
-  std::int64_t status = 0;         // the planner's status word (0 = accepted)
-  std::int64_t n_valid = 0;        // samples of the plan (0 when refused)
-  double dt_s = 0.0;               // grid step: sample j is at t = j * dt_s
-  std::vector<double> q;           // n_valid x 5, row-major [rad]
-  std::vector<double> qd;          // n_valid x 5, row-major [rad/s]
+  std::int64_t status = 0;   // the envelope's status word (0 = accepted)
+  std::int64_t n_valid = 0;  // samples of the plan (0 when refused)
+  double dt_s = 0.0;         // grid step: sample j is at t = j * dt_s
+  std::vector<double> q;     // n_valid x 5, row-major [rad]
+  std::vector<double> qd;    // n_valid x 5, row-major [rad/s]
+  void reserve(const Planner& planner);  // capacity for the longest plan: plan() then never allocates
 };
 
 // A decoded status word (docs/artifact.md "Status word").
@@ -77,6 +72,28 @@ struct StatusDetail {
   std::int64_t sample = -1;          // -1 = none
 };
 
+// The buffers of one planning thread (a few hundred kB), allocated once.
+class Workspace {
+ public:
+  explicit Workspace(const Planner& planner);
+  ~Workspace();
+  Workspace(const Workspace&) = delete;
+  Workspace& operator=(const Workspace&) = delete;
+  struct Buffers;
+  Buffers* buffers() { return buffers_.get(); }
+  const void* owner() const { return owner_; }
+
+ private:
+  std::unique_ptr<Buffers> buffers_;
+  const void* owner_;
+};
+
+// Time spent in each part of plan() [us], summed over calls (for benchmarks; see plan_timed).
+struct PartTimes {
+  double request_checks = 0, networks_adaptation = 0, rollout = 0, range_velocity_checks = 0,
+         acceleration = 0, torque = 0, outputs = 0;
+};
+
 class Planner {
  public:
   Planner();
@@ -84,18 +101,19 @@ class Planner {
   Planner(const Planner&) = delete;
   Planner& operator=(const Planner&) = delete;
 
-  // Verify and load `artifact_dir` (holding manifest.json, SHA256SUMS, planner_aoti.pt2).
-  Status open(const std::string& artifact_dir, std::string* error);
+  // Verify and load `dir` (manifest.json, planner.safetensors, SHA256SUMS).
+  Status open(const std::string& dir, std::string* error);
+  bool is_open() const;
 
-  // Plan one request into `out`. kOk: out->q/qd hold n_valid samples; kRefused: out->status
-  // says why (decode_status), q/qd are empty; other codes: `error` says what.
-  Status plan(const Request& request, Trajectory* out, std::string* error);
+  // Plan one request. kOk: out->q/qd hold n_valid samples; kRefused: out->status says why
+  // (decode_status), q/qd are empty; kNotOpen / kBadInput: `error` (may be null) says what.
+  Status plan(const Request& request, Workspace* ws, Trajectory* out,
+              std::string* error = nullptr) const;
 
-  // The package's own call on caller-made tensors, every input checked first (dtype, shape,
-  // batch 1, row-major strides, CPU). kOk: `outputs` = q, qd, n_valid, status, each a copy
-  // the caller owns (the package reuses its output buffers on the next call).
-  Status plan_tensors(const std::vector<at::Tensor>& inputs, std::vector<at::Tensor>* outputs,
-                      std::string* error);
+  // The runtime's raw form: q, qd are t_max() x 5 row-major [rad, rad/s] (samples from n_valid
+  // on hold the last planned position, zero velocity; a refused row is NaN with n_valid 0).
+  Status plan_into(const Request& request, Workspace* ws, double* q, double* qd,
+                   std::int64_t* n_valid, std::int64_t* status, PartTimes* times = nullptr) const;
 
   StatusDetail decode_status(std::int64_t status) const;
   std::string describe_status(std::int64_t status) const;  // one line
@@ -103,13 +121,16 @@ class Planner {
   const std::vector<std::string>& subtasks() const;
   const std::vector<std::string>& joints() const;
   double dt_s() const;
+  std::int64_t t_max() const;                                 // samples of the longest plan
   std::int64_t subtask_index(const std::string& name) const;  // -1 if unknown
-  const std::string& cpu_baseline() const;
+  const std::string& schema_version() const;
   // The manifest's example_request (an accepted request recorded at export), if it has one.
   bool example_request(Request* out) const;
 
- private:
   struct Impl;
+  const Impl* impl() const { return impl_.get(); }
+
+ private:
   std::unique_ptr<Impl> impl_;
 };
 
@@ -117,15 +138,9 @@ class Planner {
 
 // Lower-case hex SHA-256 of a file's bytes; empty string (and `error`) if unreadable.
 std::string sha256_file(const std::string& path, std::string* error);
-std::string sha256_hex(const std::string& bytes);
+std::string sha256_hex_of(const std::string& bytes);
 
-// Check `artifact_dir` without loading the package: schema, CPU features, SHA-256 of every file.
-// On kOk fills `required_cpu_features` and `cpu_baseline` (may be null).
-Status verify_artifact(const std::string& artifact_dir, std::string* error,
-                       std::vector<std::string>* required_cpu_features = nullptr,
-                       std::string* cpu_baseline = nullptr);
-
-// Features (Linux /proc/cpuinfo names) of `required` this CPU lacks, by cpuid.
-std::vector<std::string> missing_cpu_features(const std::vector<std::string>& required);
+// Check `dir` without building tables: SHA256SUMS, hashes, schema, arrays.
+Status verify_description(const std::string& dir, std::string* error);
 
 }  // namespace exo

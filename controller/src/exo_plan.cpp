@@ -1,19 +1,21 @@
-// exo_plan: plan one subtask with the frozen exo-lbd planner and print the joint trajectory as
-// CSV. A thin command line over the exo_planner library (include/exo_planner.h).
+// exo_plan: plan one subtask with the exo-lbd planner description and print the joint
+// trajectory as CSV. A thin command line over the exo_planner library (include/exo_planner.h).
 //
 //   exo_plan ARTIFACT_DIR (--subtask ID | --subtask-index I) --context X Y Z [X Y Z]
 //            --arm UPPER FOREARM --q-start SAA SFE SIE EFE WPS [--qd-start V1 .. V5]
 //            [--bench N]
 //   exo_plan ARTIFACT_DIR --example [--bench N]   (the manifest's example_request)
 //
-// ARTIFACT_DIR is data/planner/ (manifest.json, SHA256SUMS, planner_aoti.pt2): the CPU and every
-// file's SHA-256 are checked before the package is loaded. Units: metres, radians, seconds
-// (base frame of docs/contracts.md). stdout: t,sAA,...,wPS,sAA_vel,...,wPS_vel for the n_valid
-// samples. Exit codes (exo::Status): 0 planned, 1 runtime error, 2 usage, 3 refused by the
-// safety envelope (stderr names the reasons, the joint and the sample), 4 malformed input,
-// 5 artifact integrity (manifest, hash), 6 CPU lacks a feature the package needs.
+// ARTIFACT_DIR is data/planner/ (manifest.json, planner.safetensors, SHA256SUMS): every file's
+// SHA-256, the schema and every array are checked before a number is used. --example takes the
+// whole request from the manifest, so it cannot be combined with any request option (usage
+// error, exit 2). Units: metres, radians, seconds (base frame of docs/contracts.md). stdout:
+// t,sAA,...,wPS,sAA_vel,...,wPS_vel for the n_valid samples. Exit codes (exo::Status): 0
+// planned, 1 runtime error, 2 usage, 3 refused by the safety envelope (stderr names the
+// reasons, the joint and the sample), 5 description integrity (file, hash, schema, array).
 // --bench N: N more plans of the same request; stderr gets
-// cycle_us_median=... p99=... p999=... max=... iterations=N.
+// cycle_us_median=... p99=... p999=... max=... iterations=N, then one line of the median
+// time of each part of plan() (parts_us: request_checks=... torque=...).
 
 #include "exo_planner.h"
 
@@ -34,6 +36,7 @@ struct Args {
   long long subtask_index = -1;
   bool index_given = false;
   bool example = false;
+  std::vector<std::string> request_options;  // given besides --example: a conflict
   std::vector<double> context, arm, q_start, qd_start;
   long long bench = 0;
 };
@@ -82,6 +85,10 @@ Args parse(int argc, char** argv) {
   };
   for (int i = 2; i < argc; ++i) {
     const std::string opt = argv[i];
+    if (opt == "--subtask" || opt == "--subtask-index" || opt == "--context" || opt == "--arm" ||
+        opt == "--q-start" || opt == "--qd-start") {
+      a.request_options.push_back(opt);
+    }
     if (opt == "--subtask" && i + 1 < argc) {
       a.subtask = argv[++i];
     } else if (opt == "--subtask-index" && i + 1 < argc) {
@@ -104,7 +111,15 @@ Args parse(int argc, char** argv) {
       usage("unknown or incomplete option '" + opt + "'");
     }
   }
-  if (a.example) return a;
+  if (a.example) {
+    if (!a.request_options.empty()) {
+      std::string given;
+      for (const auto& o : a.request_options) given += " " + o;
+      usage("--example takes the whole request from the manifest; it conflicts with" + given);
+    }
+    return a;
+  }
+  if (!a.subtask.empty() && a.index_given) usage("give --subtask or --subtask-index, not both");
   if (a.subtask.empty() && !a.index_given) usage("give --subtask or --subtask-index");
   if (a.context.size() != 3 && a.context.size() != 6) usage("--context takes 3 or 6 numbers");
   if (a.arm.size() != 2) usage("--arm takes 2 numbers");
@@ -151,8 +166,10 @@ int main(int argc, char** argv) {
     std::copy(args.qd_start.begin(), args.qd_start.end(), req.qd_start.begin());
   }
 
+  exo::Workspace ws(planner);
   exo::Trajectory traj;
-  s = planner.plan(req, &traj, &error);
+  traj.reserve(planner);
+  s = planner.plan(req, &ws, &traj, &error);
   if (s == exo::Status::kRefused) {
     std::cerr << "exo_plan: refused (status " << traj.status << "): "
               << planner.describe_status(traj.status) << "\n";
@@ -164,18 +181,34 @@ int main(int argc, char** argv) {
     return static_cast<int>(s);
   }
   if (args.bench > 0) {
-    std::vector<double> us;
+    std::vector<double> us, parts[7];
     us.reserve(static_cast<std::size_t>(args.bench));
-    exo::Trajectory scratch;
+    for (auto& v : parts) v.reserve(static_cast<std::size_t>(args.bench));
+    std::vector<double> q(static_cast<std::size_t>(planner.t_max() * exo::kJoints));
+    std::vector<double> qd(q.size());
+    std::int64_t n_valid = 0, status = 0;
     for (long long k = 0; k < args.bench; ++k) {
       auto t0 = std::chrono::steady_clock::now();
-      planner.plan(req, &scratch, &error);
+      planner.plan_into(req, &ws, q.data(), qd.data(), &n_valid, &status);
       auto t1 = std::chrono::steady_clock::now();
       us.push_back(std::chrono::duration<double, std::micro>(t1 - t0).count());
+    }
+    // The parts, timed in separate calls (the clock reads cost a little themselves).
+    for (long long k = 0; k < args.bench; ++k) {
+      exo::PartTimes t;
+      planner.plan_into(req, &ws, q.data(), qd.data(), &n_valid, &status, &t);
+      const double v[7] = {t.request_checks, t.networks_adaptation, t.rollout,
+                           t.range_velocity_checks, t.acceleration, t.torque, t.outputs};
+      for (int i = 0; i < 7; ++i) parts[i].push_back(v[i]);
     }
     std::cerr << "cycle_us_median=" << percentile(us, 0.5) << " p99=" << percentile(us, 0.99)
               << " p999=" << percentile(us, 0.999) << " max=" << percentile(us, 1.0)
               << " iterations=" << args.bench << "\n";
+    const char* names[7] = {"request_checks", "networks_adaptation", "rollout",
+                            "range_velocity_checks", "acceleration", "torque", "outputs"};
+    std::cerr << "parts_us:";
+    for (int i = 0; i < 7; ++i) std::cerr << " " << names[i] << "=" << percentile(parts[i], 0.5);
+    std::cerr << "\n";
   }
   const auto& joints = planner.joints();
   std::printf("t");

@@ -1,22 +1,23 @@
-"""Stage `export`: freeze the runtime planner behind its safety envelope into `data/planner/`.
+"""Stage `export`: the runtime planner behind its safety envelope, as a description, in `data/planner/`.
 
 Reads ``data/fit/`` (basis, demonstrated starts), ``data/models/networks.pt``,
 ``<paths.recordings>/scene/`` (scene, training/evaluation positions, GCA subjects),
 ``params.yaml`` and, if present, ``reports/evaluation.json``. Writes, whole or not at all, and
 only once the parity check has passed (built in a temporary sibling, `pipeline.core.atomic`):
 
-- ``data/planner/planner.pt2``       `torch.export` program, dynamic batch (plain torch loads it)
-- ``data/planner/planner_aoti.pt2``  AOTInductor package, batch 1, for the C++ controller
-- ``data/planner/manifest.json``     what the artifact is (schema, units, grid, limits, hashes...)
-- ``data/planner/SHA256SUMS``        ``sha256sum -c`` list of the files above
-- ``reports/export.json``            parity against the in-process planner, sizes, hashes, timings
+- ``data/planner/planner.safetensors``  every array of the description (`pipeline.planner.description`)
+- ``data/planner/manifest.json``     what the artifact is (schema, dims, grid, settings, arrays,
+                                     status codes, provenance) and the arrays file's SHA-256
+- ``data/planner/SHA256SUMS``        ``sha256sum -c --strict`` list of both files
+- ``reports/export.json``            parity of the C++ runtime against the pipeline's planner on
+                                     every evaluation x GCA request and the replan set, sizes,
+                                     hashes, timings
 - ``reports/rerun/export.rrd``       artifact trajectories beside the pipeline's at sample positions
 """
 
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
 import time
@@ -36,7 +37,7 @@ from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASKS, TASKS
 from pipeline.export import freeze, recording
 from pipeline.export.errors import ExportInputError, ExportParityError
 from pipeline.export.params import SECTIONS
-from pipeline.planner import artifact
+from pipeline.planner import artifact, description
 from pipeline.planner.envelope import (
     CONTEXT_WIDTH,
     STATUS,
@@ -45,12 +46,14 @@ from pipeline.planner.envelope import (
     build_envelope,
     rest_postures,
 )
+from pipeline.planner.executability import body_from_params, limits_from_params
+from pipeline.planner.native import NativePlanner
 from pipeline.planner.params import SECTIONS as PLANNER_SECTIONS
 from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
 
 STAGE = "export"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
-PARAMS = ("seed", "subject", "limits", "planner", "export", "rerun", "paths")
+PARAMS = ("seed", "subject", "limits", "planner", "executability", "export", "rerun", "paths")
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 
@@ -70,7 +73,8 @@ def load_inputs(paths: Paths) -> dict[str, Any]:
         "scene": scene,
         "basis": _parquet(
             paths["fit"] / "basis.parquet",
-            ["subtask", "joint", "tau", "alpha_x", "alpha_q", "beta_q", "mode", "n_kernels"],
+            ["subtask", "joint", "tau", "alpha_x", "alpha_q", "beta_q", "mode", "n_kernels",
+             "centres", "widths"],
         ),
         "demos": _parquet(paths["fit"] / "dmp.parquet", ["trial_id", "subtask", "joint", "q0"]),
         # Untrusted input: tensors and plain containers only, no pickled code.
@@ -135,250 +139,184 @@ def main(argv: list[str] | None = None) -> int:
         args.params, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS})
     )  # before any work
     paths = params.paths
-    ep = params.export
     setup_stage_logging(STAGE, paths["reports"] / "logs")
     torch.set_num_threads(1)
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-
     inputs = load_inputs(paths)
-    # The pipeline's planner (float64 maps, as train and evaluate plan) and the artifact's (its
-    # maps stored as export.maps_dtype); the second is what is frozen, measured against the first.
-    # With float64 maps (the default) they are one planner, and parity against the float64
-    # pipeline is the artifact's parity itself (float32 maps: docs/artifact.md, "Rollout maps").
-    planner64 = planner_from_params(
-        inputs["basis"], inputs["networks"], inputs["scene"], params
-    ).eval()
-    planner = planner64
-    if ep.maps_dtype != "float64":
-        planner = copy.deepcopy(planner64)
-        planner.maps = planner64.maps.to(getattr(torch, ep.maps_dtype))
+    planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"],
+                                  params).eval()
     subtasks = list(planner.subtasks)
-    log.info(
-        "planner: %d subtasks, %d samples at %.0f Hz",
-        len(subtasks),
-        planner.n_samples,
-        planner.rate_hz,
-    )
-
-    # Envelope: the training positions' workspace, the trained arm range, and the states a
-    # request may start from: demonstrated q0, every chained start of the training positions for
-    # the trained arm range (from the rest posture), and the states along those plans (every
-    # replan_state_stride-th sample), where a replan mid-motion starts.
-    arms_range = arm_range(params, inputs["subjects"])
-    subjects = inputs["subjects"]
-    gca_arms = subjects[["upper_arm_m", "forearm_m"]].to_numpy(float)
-    envelope_arms = np.vstack([gca_arms, [params.subject.upper_arm_m, params.subject.forearm_m]])
+    log.info("planner: %d subtasks, %d samples at %.0f Hz", len(subtasks), planner.n_samples,
+             planner.rate_hz)
     rest_q = rest_posture_from_params(params, inputs["demos"])
-    contexts, starts = [], []
+    env = envelope_from_training(params, planner, inputs, rest_q)
+    # The one device model (`limits` + `executability`): the envelope's thresholds above and
+    # its torque check's inertias here are the ones evaluate scores executability with.
+    safe = SafePlanner(planner, env, 1.0 / planner.rate_hz, body_from_params(params)).eval()
+    timing["envelope_s"] = time.perf_counter() - t0
+
+    # The artifact is built in a temporary sibling and appears at `final_dir` only after the
+    # runtime loaded it and parity passed: a failed or killed export leaves nothing a
+    # controller could load.
+    with atomic_dir(paths["planner"]) as out_dir:
+        t1 = time.perf_counter()
+        manifest = freeze_description(out_dir, paths, params, planner, safe, env, inputs,
+                                      subtasks, rest_q)
+        timing["describe_s"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        parity, replans = check_parity(out_dir, params, safe, inputs, subtasks, rest_q)
+        timing["parity_s"] = time.perf_counter() - t2
+        record(paths, params, planner, artifact.load_planner(out_dir), inputs, subtasks, rest_q)
+        timing["total_s"] = time.perf_counter() - t0
+        report = build_report(params, manifest, env, parity, replans, timing)
+        atomic_write_text(paths["reports"] / f"{STAGE}.json",
+                          json.dumps(report, indent=2, sort_keys=True) + "\n")
+        if not report["parity"]["passed"]:
+            raise ExportParityError(parity_failure(params, parity, replans))
+    log.info("artifact published: %s (%s)", paths["planner"], ", ".join(report["files"]))
+    log.info("export done in %.1f s", timing["total_s"])
+    return 0
+
+
+def envelope_from_training(params, planner, inputs: dict, rest_q: np.ndarray) -> Envelope:
+    """The envelope: the training positions' workspace, the trained arm range, the device
+    model's limits, and the states a request may start from: demonstrated q0, every chained
+    start of the training positions for the trained arms (from the rest posture), and the
+    states along those plans (every `replan_state_stride`-th sample), where a replan starts."""
+    ep = params.export
+    subtasks = list(planner.subtasks)
+    gca_arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
+    arms = np.vstack([gca_arms, [params.subject.upper_arm_m, params.subject.forearm_m]])
     chained: dict[str, list[np.ndarray]] = {s: [] for s in subtasks}
     for task_id, task in TASKS.items():
         ids = [s.id for s in task.subtasks if s.id in subtasks]
         if not ids:
             continue
         ctx = task_contexts(inputs["train_positions"], task_id)
-        req = freeze.chained_requests(
-            planner,
-            [subtasks.index(s) for s in ids],
-            ctx,
-            envelope_arms,
-            rest_postures(rest_q, envelope_arms),
-        )
+        req = freeze.chained_requests(planner, [subtasks.index(s) for s in ids], ctx, arms,
+                                      rest_postures(rest_q, arms))
         for s in ids:
             rows = torch.nonzero(req[0] == subtasks.index(s))[:, 0]
             chained[s].append(req[3][rows].numpy())
-            # One subtask per call: the planner reads its maps once for all rows (a mixed
-            # batch gathers every row's maps).
+            # One subtask per call: the planner reads its maps once for all rows.
             for part in rows.split(ep.parity_chunk):
                 with torch.no_grad():
-                    q_s, _, nv_s = planner64(*(t[part] for t in req))
+                    q_s, _, nv_s = planner(*(t[part] for t in req))
                 n = int(nv_s[0])
                 chained[s].append(q_s[:, :n:ep.replan_state_stride].reshape(-1, 5).numpy())
+    contexts, starts = [], []
     for s in subtasks:
         task_id = SUBTASKS[s].task
         contexts.append(
-            task_contexts(inputs["train_positions"], task_id)[:, : TASKS[task_id].context_size]
-        )
+            task_contexts(inputs["train_positions"], task_id)[:, : TASKS[task_id].context_size])
         starts.append(np.concatenate([demo_starts(inputs["demos"], s), *chained[s]]))
-    env = build_envelope(
-        contexts,
-        starts,
-        arms_range,
-        params.limits.mechanical_deg.as_array_rad(),
-        params.limits.velocity_deg_s.as_array_rad(),
-        ep.workspace_margin_m,
-        ep.max_start_deviation_rad,
-        ep.limit_tolerance,
-        np.deg2rad(ep.acceleration_deg_s2),
-        np.array([np.inf if v is None else v for v in ep.sea_peak_nm]),
-        ep.end_speed_rad_s,
-        ep.start_tolerance_rad,
-        ep.body_mass_kg,
-    )
-    dt = 1.0 / planner.rate_hz
-    safe = SafePlanner(planner, env, dt).eval()
-    # float64 maps: the artifact's planner is the float64 one, so there is nothing to compare.
-    safe64 = None if planner is planner64 else SafePlanner(planner64, env, dt).eval()
-    timing["envelope_s"] = time.perf_counter() - t0
-
-    final_dir = paths["planner"]
-    # The artifact is built in a temporary sibling and appears at `final_dir` only after the
-    # checked loader accepted it and parity passed: a failed or killed export leaves nothing a
-    # controller could load.
-    with atomic_dir(final_dir) as out_dir:
-        report = _freeze_and_check(out_dir, paths, params, planner, safe, safe64, env, inputs,
-                                   subtasks, rest_q, gca_arms, timing, t0)
-    log.info("artifact published: %s (%s)", final_dir, ", ".join(report["files"]))
-    log.info("export done in %.1f s", timing["total_s"])
-    return 0
+    lim = limits_from_params(params)
+    return build_envelope(contexts, starts, arm_range(params, inputs["subjects"]),
+                          np.stack([lim.q_low, lim.q_high], 1), lim.qd_max,
+                          ep.workspace_margin_m, ep.max_start_deviation_rad,
+                          tolerance=lim.limit_tolerance, acceleration_rad_s2=lim.qdd_max,
+                          torque_nm=lim.torque_peak, end_speed_rad_s=lim.end_speed,
+                          start_tolerance=lim.start_tolerance,
+                          body_mass_kg=body_from_params(params).body_mass_kg)
 
 
-def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePlanner,
-                      safe64: SafePlanner | None, env: Envelope, inputs: dict, subtasks: list[str],
-                      rest_q: np.ndarray, gca_arms: np.ndarray, timing: dict[str, float], t0: float
-                      ) -> dict[str, Any]:
-    """Freeze `safe` into the empty folder `out_dir`, load it back with the checked loader, run
-    parity in a fresh process, record and report; `ExportParityError` when parity fails."""
-    ep = params.export
-    root = Path(".")  # the repository: git revision and relative hashes
-    t1 = time.perf_counter()
-    program = freeze.export_program(safe, dynamic_batch=True, max_batch=ep.max_batch)
-    torch.export.save(program, out_dir / artifact.PT2_FILE)
-    freeze.deflate_archive(out_dir / artifact.PT2_FILE)
-    timing["torch_export_s"] = time.perf_counter() - t1
-
-    manifest = build_manifest(root, paths, params, planner, env, inputs, subtasks)
+def freeze_description(out_dir: Path, paths: Paths, params, planner, safe: SafePlanner,
+                       env: Envelope, inputs: dict, subtasks: list[str], rest_q: np.ndarray
+                       ) -> dict[str, Any]:
+    """Write the description of `safe` into the empty folder `out_dir`; return its manifest."""
+    core, arrays = description.describe(planner, inputs["basis"], env, safe.device_arrays,
+                                        params.planner.settle_fraction,
+                                        params.planner.zero_start_acceleration)
+    gca_arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     example_subtask = subtasks.index("1-1") if "1-1" in subtasks else 0
-    manifest["example_request"] = example_request(
-        safe, _example_requests(planner, subtasks, inputs, gca_arms, rest_q, example_subtask),
-        example_subtask)
-    if ep.aoti:
-        t2 = time.perf_counter()
-        freeze.compile_aoti(
-            freeze.export_program(safe, dynamic_batch=False),
-            out_dir / artifact.AOTI_FILE,
-            freeze.aoti_metadata(manifest),
-            ep.compile_threads,
-            manifest["cpu_baseline"],
-        )
-        freeze.deflate_archive(out_dir / artifact.AOTI_FILE)
-        timing["aoti_compile_s"] = time.perf_counter() - t2
-        heap_buffers = freeze.aoti_heap_buffers(out_dir / artifact.AOTI_FILE)
-        log.info(
-            "AOTI package: %d heap-allocated buffers per call (the 4 outputs when the "
-            "intermediates are stack-allocated)",
-            heap_buffers,
-        )
-    else:
-        heap_buffers = None
-        manifest["files"] = [artifact.PT2_FILE]
-    manifest = freeze.write_artifact_files(out_dir, manifest)
-    frozen = artifact.load_planner(out_dir)  # the checked loader, as a controller would
-    log.info("artifact written and verified: %s", ", ".join(manifest["files"]))
+    root = Path(".")  # the repository: git revision and relative hashes
+    manifest = {
+        **core,
+        "what": "exo-lbd motion planner (Lauretti et al. LbD: networks -> DMP weights and goals "
+        "-> anthropometry adaptation -> DMP rollout) behind its safety envelope, as a "
+        "description the controller's runtime executes (controller/, docs/artifact.md)",
+        "units": {"q": "rad", "qd": "rad/s", "context": "m (base frame B, docs/contracts.md)",
+                  "arm_lengths": "m", "t": "s", "torque": "Nm"},
+        "example_request": example_request(
+            safe, _example_requests(planner, subtasks, inputs, gca_arms, rest_q, example_subtask),
+            example_subtask),
+        "training_data_sha256": freeze.tree_hash([paths["fit"], paths["models"]], root),
+        "params_sha256": freeze.json_hash(params.raw),
+        "git": freeze.git_revision(root),
+        "evaluation": inputs["evaluation"],
+    }
+    manifest = freeze.write_description(out_dir, manifest, arrays)
+    log.info("description written: %s (%d arrays, %d bytes)", ", ".join(sorted(
+        [description.ARRAYS_FILE, description.MANIFEST_FILE, description.SUMS_FILE])),
+        len(arrays), manifest["files"][description.ARRAYS_FILE]["bytes"])
+    return manifest
 
-    # Parity: every evaluation position x GCA subject, chained like `evaluate`, in fresh
-    # processes that can import torch but not this project: the AOTI package (the controller's
-    # compiled program) on every request, the .pt2 on every parity_pt2_every-th batch too (on
-    # every request when there is no AOTI package); the reference computed once, here. The same
-    # pass compares the artifact's planner (maps stored as export.maps_dtype) with the float64
-    # one on every request (`freeze.maps_parity`'s figures).
-    t3 = time.perf_counter()
+
+def check_parity(out_dir: Path, params, safe: SafePlanner, inputs: dict, subtasks: list[str],
+                 rest_q: np.ndarray) -> tuple[freeze.ParityResult, freeze.ParityResult]:
+    """The C++ runtime (loaded from `out_dir` through its own verification) against the
+    pipeline's planner on every evaluation position x GCA subject, chained like `evaluate`,
+    and on the replan set: from the commanded state every `replan_period_ms` along the first
+    `replan_plans_per_batch` accepted plans of every batch."""
+    ep = params.export
+    gca_arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
+    every = max(1, round(ep.replan_period_ms * 1e-3 * params.planner.rate_hz))
     batches = []
     for task_id, task in TASKS.items():
         ids = [s.id for s in task.subtasks if s.id in subtasks]
         ctx = task_contexts(inputs["eval_positions"], task_id)
-        if not ids or len(ctx) == 0:
-            continue
-        batches += freeze.chained_batches(
-            [subtasks.index(s) for s in ids], ctx, gca_arms, rest_postures(rest_q, gca_arms),
-            ep.parity_chunk,
-        )
-    checked = freeze.chained_parity(
-        safe, batches, out_dir / artifact.PT2_FILE,
-        out_dir / artifact.AOTI_FILE if ep.aoti else None,
-        jobs=ep.parity_jobs, pt2_sample_every=ep.parity_pt2_every, progress=_ticks_progress,
-        float64=safe64,
-    )
-    parity = checked.result
-    timing["parity_s"] = time.perf_counter() - t3
-    log.info(
-        "parity of %s on %d requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, %d refused",
-        checked.artifact,
-        parity.n_rows,
-        parity.max_abs_q_rad,
-        parity.max_abs_qd_rad_s,
-        parity.n_refused,
-    )
-    if checked.pt2 is not None:
-        log.info(
-            "parity of %s on %d of them: max |dq| %.3g rad, max |dqd| %.3g rad/s",
-            artifact.PT2_FILE,
-            checked.pt2.n_rows,
-            checked.pt2.max_abs_q_rad,
-            checked.pt2.max_abs_qd_rad_s,
-        )
-    if checked.maps is None:  # float64 maps: the reference is the float64 planner itself
-        maps_parity = {**freeze.MapsParity().as_dict(), "same_planner": True}
-    else:
-        maps_parity = {**checked.maps.as_dict(), "same_planner": False}
-        log.info(
-            "%s maps vs float64 on %d accepted requests: max |dq| %.3g rad, max |dqd| %.3g "
-            "rad/s, %d status differences",
-            ep.maps_dtype,
-            maps_parity["n_compared"],
-            maps_parity["max_abs_q_rad"],
-            maps_parity["max_abs_qd_rad_s"],
-            maps_parity["n_status_differ"],
-        )
-    if parity.n_refused:
-        log.warning(
-            "%d of %d evaluation x GCA requests are refused by the envelope: %s",
-            parity.n_refused,
-            parity.n_rows,
-            parity.refusals,
-        )
+        if ids and len(ctx):
+            batches += freeze.chained_batches([subtasks.index(s) for s in ids], ctx, gca_arms,
+                                              rest_postures(rest_q, gca_arms), ep.parity_chunk)
+    chained, replans = freeze.ParityResult(), freeze.ParityResult()
+    with NativePlanner(out_dir) as runtime, torch.no_grad():
+        for batch in progress(batches, desc=f"{STAGE} parity", total=len(batches)):
+            for request, ref in freeze.chained_reference(safe, batch):
+                chained.add(runtime.plan_batch(*(t.numpy() for t in request)), ref, request)
+                more = freeze.replan_requests(request, ref, every, ep.replan_plans_per_batch)
+                if more is not None:
+                    replans.add(runtime.plan_batch(*(t.numpy() for t in more)), safe(*more),
+                                more)
+    for name, r in (("evaluation x GCA", chained), ("replan", replans)):
+        log.info("parity on %d %s requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, "
+                 "%d status differences, %d refused", r.n_rows, name, r.max_abs_q_rad,
+                 r.max_abs_qd_rad_s, r.n_status_mismatch, r.n_refused)
+    return chained, replans
 
-    record(paths, params, planner, frozen, inputs, subtasks, rest_q)
-    timing["total_s"] = time.perf_counter() - t0
-    maps_ok = (
-        maps_parity["max_abs_q_rad"] <= ep.parity_tolerance_rad
-        and maps_parity["max_abs_qd_rad_s"] <= ep.parity_velocity_tolerance_rad_s
-    )
-    report = {
-        "maps_vs_float64": {
-            **maps_parity,
-            "maps_dtype": ep.maps_dtype,
+
+def parity_passed(params, result: freeze.ParityResult) -> bool:
+    ep = params.export
+    return (result.max_abs_q_rad <= ep.parity_tolerance_rad
+            and result.max_abs_qd_rad_s <= ep.parity_velocity_tolerance_rad_s
+            and result.n_status_mismatch == 0)
+
+
+def parity_failure(params, chained: freeze.ParityResult, replans: freeze.ParityResult) -> str:
+    ep = params.export
+    return "; ".join(
+        f"data/planner: runtime parity on the {name} set failed: max |dq| "
+        f"{r.max_abs_q_rad:.3g} rad (tolerance {ep.parity_tolerance_rad}), max |dqd| "
+        f"{r.max_abs_qd_rad_s:.3g} rad/s ({ep.parity_velocity_tolerance_rad_s}), "
+        f"{r.n_status_mismatch} status/n_valid differences (first: {r.mismatches[:1]})"
+        for name, r in (("evaluation x GCA", chained), ("replan", replans))
+        if not parity_passed(params, r))
+
+
+def build_report(params, manifest: dict[str, Any], env: Envelope, chained: freeze.ParityResult,
+                 replans: freeze.ParityResult, timing: dict[str, float]) -> dict[str, Any]:
+    ep = params.export
+    sizes = {name: info["bytes"] for name, info in manifest["files"].items()}
+    return {
+        "artifact_bytes": sum(sizes.values()),
+        "parity": {
+            "evaluation_gca": chained.as_dict(),
+            "replan": {**replans.as_dict(), "period_ms": ep.replan_period_ms,
+                       "accepted_share": (1.0 - replans.n_refused / replans.n_rows)
+                       if replans.n_rows else None},
             "tolerance_rad": ep.parity_tolerance_rad,
             "tolerance_rad_s": ep.parity_velocity_tolerance_rad_s,
-            "passed": bool(maps_ok),
-        },
-        "artifact_bytes": sum(int(f["bytes"]) for f in manifest["files"].values()),
-        "parity": {
-            "max_abs_q_rad": parity.max_abs_q_rad,
-            "max_abs_qd_rad_s": parity.max_abs_qd_rad_s,
-            "tolerance_rad": ep.parity_tolerance_rad,
-            "n_requests": parity.n_rows,
-            "n_refused": parity.n_refused,
-            "refusals": parity.refusals,
-            "n_status_mismatch": parity.n_valid_mismatch,
-            "project_importable_in_child": parity.project_importable_in_child,
-            "artifact": checked.artifact,
-            "pt2_sample": None if checked.pt2 is None else {
-                "every_nth_batch": ep.parity_pt2_every,
-                "n_requests": checked.pt2.n_rows,
-                "max_abs_q_rad": checked.pt2.max_abs_q_rad,
-                "max_abs_qd_rad_s": checked.pt2.max_abs_qd_rad_s,
-                "n_status_mismatch": checked.pt2.n_valid_mismatch,
-            },
-            "passed": bool(
-                all(
-                    r.max_abs_q_rad <= ep.parity_tolerance_rad
-                    and r.max_abs_qd_rad_s <= ep.parity_velocity_tolerance_rad_s
-                    and r.n_valid_mismatch == 0
-                    and not r.project_importable_in_child
-                    for r in (parity, checked.pt2) if r is not None
-                )
-            ),
+            "passed": parity_passed(params, chained) and parity_passed(params, replans),
         },
         "files": manifest["files"],
         "training_data_sha256": manifest["training_data_sha256"],
@@ -389,33 +327,8 @@ def _freeze_and_check(out_dir: Path, paths: Paths, params, planner, safe: SafePl
             "upper_arm_range_m": [env.arm_low[0], env.arm_high[0]],
             "forearm_range_m": [env.arm_low[1], env.arm_high[1]],
         },
-        "aoti_heap_buffers_per_call": heap_buffers,
         "timing_s": timing,
     }
-    reports = paths["reports"]
-    atomic_write_text(reports / f"{STAGE}.json", json.dumps(report, indent=2, sort_keys=True)
-                      + "\n")
-    if not maps_ok:
-        raise ExportParityError(
-            f"data/planner: {ep.maps_dtype} maps differ from the float64 planner by "
-            f"{maps_parity['max_abs_q_rad']:.3g} rad / {maps_parity['max_abs_qd_rad_s']:.3g} "
-            f"rad/s (tolerances {ep.parity_tolerance_rad}, "
-            f"{ep.parity_velocity_tolerance_rad_s})")
-    if not report["parity"]["passed"]:
-        worst = [(checked.artifact, parity)]
-        if checked.pt2 is not None:
-            worst.append((artifact.PT2_FILE, checked.pt2))
-        raise ExportParityError(
-            "; ".join(
-                f"data/planner/{name}: parity failed: max |dq| {r.max_abs_q_rad:.3g} rad "
-                f"(tolerance {ep.parity_tolerance_rad}), max |dqd| {r.max_abs_qd_rad_s:.3g} "
-                f"rad/s ({ep.parity_velocity_tolerance_rad_s}), {r.n_valid_mismatch} "
-                f"status/n_valid mismatches, project importable in the child: "
-                f"{r.project_importable_in_child}"
-                for name, r in worst
-            )
-        )
-    return report
 
 
 def _example_requests(planner, subtasks: list[str], inputs: dict, gca_arms: np.ndarray,
@@ -451,132 +364,6 @@ def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...] | None
         status = safe(*part)[3]
     ok = torch.nonzero(status == 0).flatten()
     return artifact.example_request(part, int(ok[0])) if len(ok) else None
-
-
-def _ticks_progress(items, desc, total):
-    return progress(items, desc=f"{STAGE} {desc}", total=total)
-
-
-def build_manifest(
-    root: Path, paths: Paths, params, planner, env: Envelope, inputs: dict, subtasks: list[str]
-) -> dict[str, Any]:
-    basis = inputs["basis"]
-    dmp_constants = {}
-    for s in subtasks:
-        rows = basis[basis["subtask"] == s].set_index("joint")
-        dmp_constants[s] = {
-            j: {
-                k: (float(rows.loc[j, k]) if k != "mode" else str(rows.loc[j, k]))
-                for k in ("alpha_x", "alpha_q", "beta_q", "tau", "mode", "n_kernels")
-            }
-            for j in kin.JOINTS
-        }
-    n_valid = planner.n_valid.tolist()
-    return {
-        "schema_version": artifact.SCHEMA_VERSION,
-        "what": "exo-lbd frozen motion planner (Lauretti et al. LbD: networks -> DMP weights "
-        "and goals -> anthropometry adaptation -> DMP rollout), behind its safety "
-        "envelope",
-        "joints": list(kin.JOINTS),
-        "units": {
-            "q": "rad",
-            "qd": "rad/s",
-            "context": "m (base frame B, docs/contracts.md)",
-            "arm_lengths": "m",
-            "t": "s",
-        },
-        "time_grid": {
-            "rate_hz": planner.rate_hz,
-            "dt_s": 1.0 / planner.rate_hz,
-            "t_max_steps": planner.n_samples,
-            "n_valid": dict(zip(subtasks, n_valid, strict=True)),
-            "note": "sample j is at t = j * dt_s; samples at or past n_valid hold the "
-            "last one and are not part of the plan",
-        },
-        "subtasks": subtasks,
-        "subtask_table": {
-            s: {
-                "index": i,
-                "task": SUBTASKS[s].task,
-                "description": SUBTASKS[s].description,
-                "context_columns": TASKS[SUBTASKS[s].task].context_columns(),
-            }
-            for i, s in enumerate(subtasks)
-        },
-        "inputs": [
-            {"name": "subtask_index", "dtype": "int64", "shape": ["B"]},
-            {
-                "name": "context",
-                "dtype": "float64",
-                "shape": ["B", 6],
-                "unit": "m",
-                "note": "the task's objects in subtask_table.context_columns order, zero-padded",
-            },
-            {
-                "name": "arm_lengths",
-                "dtype": "float64",
-                "shape": ["B", 2],
-                "unit": "m",
-                "note": "upper arm, forearm",
-            },
-            {"name": "q_start", "dtype": "float64", "shape": ["B", 5], "unit": "rad",
-             "note": "current joints sAA..wPS"},
-            {"name": "qd_start", "dtype": "float64", "shape": ["B", 5], "unit": "rad/s",
-             "note": "current joint velocities (0 at rest); a replan mid-motion passes the "
-             "commanded state, and the plan starts there in position and velocity"},
-        ],
-        "input_layout": "every input row-major contiguous on the CPU (strides (1,), (6, 1), "
-        "(2, 1), (5, 1), (5, 1)); the AOTI package refuses any other dtype, shape or stride",
-        "outputs": [
-            {"name": "q", "dtype": "float64", "shape": ["B", "T", 5], "unit": "rad"},
-            {"name": "qd", "dtype": "float64", "shape": ["B", "T", 5], "unit": "rad/s"},
-            {"name": "n_valid", "dtype": "int64", "shape": ["B"]},
-            {
-                "name": "status",
-                "dtype": "int64",
-                "shape": ["B"],
-                "note": "0 = usable; else refused: q = qd = NaN, n_valid = 0; see status_layout",
-            },
-        ],
-        "status_layout": {
-            "reasons": "bits 0-15: OR of status_codes",
-            "joint": "bits 16-19: joint index of the detail (joints order), 15 = none",
-            "sample": "bits 20-51: sample index of the detail + 1, 0 = none",
-            "detail": "the earliest sample (then lowest joint) at which a per-sample check "
-            "fails; if only the start box fails, its first joint outside it at sample 0",
-        },
-        "cpu_baseline": freeze.cpu_baseline(params.export.cpu_baseline),
-        "dynamics": {
-            "what": "torque check: pipeline.core.dynamics inverse dynamics (RNEA) of the worn "
-            "arm, de Leva (1996) human segments + exoskeleton links, gravity z-down",
-            "body_mass_kg": params.export.body_mass_kg,
-            "exoskeleton_inertia": "pipeline.core.dynamics.DEFAULT_EXO: assumed values, not "
-            "NESM data (the paper gives none)",
-            "acceleration": "central differences of qd on the grid (one-sided at the ends)",
-        },
-        "maps_dtype": params.export.maps_dtype,
-        "archive_compression": "zip deflate on every entry (torch.export.load, "
-        "aoti_load_package and AOTIModelPackageLoader read it)",
-        "batch": {
-            artifact.PT2_FILE: f"dynamic, 1..{params.export.max_batch}",
-            artifact.AOTI_FILE: "1",
-        },
-        "limits": {
-            "mechanical_deg": params.section_dict("limits")["mechanical_deg"],
-            "velocity_deg_s": params.section_dict("limits")["velocity_deg_s"],
-        },
-        "dmp_constants": dmp_constants,
-        "adaptation": params.section_dict("planner")["adaptation"],
-        "envelope": env.to_json(),
-        "export_params": params.section_dict("export"),
-        "status_codes": {str(bit): {"name": n, "meaning": m} for bit, (n, m) in STATUS.items()},
-        "training_data_sha256": freeze.tree_hash([paths["fit"], paths["models"]], root),
-        "params_sha256": freeze.json_hash(params.raw),
-        "git": freeze.git_revision(root),
-        "evaluation": inputs["evaluation"],
-        "torch_version": torch.__version__,
-        "files": [artifact.PT2_FILE, artifact.AOTI_FILE],
-    }
 
 
 def record(

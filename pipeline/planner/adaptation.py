@@ -52,8 +52,20 @@ _TIE_RAD = 1e-12
 # third of eq. 36's π/12 threshold: the learnt posture is kept wherever it already meets the
 # threshold with margin.
 ORIENTATION_SLACK_RAD = math.radians(5.0)
-# First-level swivel angles packed around the shoulder singularity, per side.
+# First-level swivel angles packed around the shoulder singularity, per side, geometrically
+# from the first to the second offset [rad]; each cell at least the floor wide [rad].
 _SINGULAR_STEPS = 12
+_SINGULAR_SPAN_RAD = (1e-6, 0.3)
+_SINGULAR_CELL_FLOOR_RAD = 1e-7
+
+
+def search_constants() -> dict[str, float | int]:
+    """The swivel search's fixed constants, for the planner description (the C++ runtime reads
+    them from there rather than writing them a second time)."""
+    return {"tie_rad": _TIE_RAD, "orientation_slack_rad": ORIENTATION_SLACK_RAD,
+            "singular_steps": _SINGULAR_STEPS, "singular_first_rad": _SINGULAR_SPAN_RAD[0],
+            "singular_last_rad": _SINGULAR_SPAN_RAD[1],
+            "singular_cell_floor_rad": _SINGULAR_CELL_FLOOR_RAD}
 
 
 def _pick(first: torch.Tensor, second: torch.Tensor, third: torch.Tensor) -> torch.Tensor:
@@ -157,10 +169,12 @@ def _candidates(p: torch.Tensor, grid: int) -> tuple[torch.Tensor, torch.Tensor]
     # i.e. the swivel of the posture whose elbow direction is nearest +x.
     _, u, v = _circle_frame(p)
     g_s = torch.atan2(v[:, 0], u[:, 0])  # (B,)
-    h = torch.logspace(-6, math.log10(0.3), _SINGULAR_STEPS, dtype=p.dtype, device=p.device)
-    ratio = (0.3 / 1e-6) ** (1 / (_SINGULAR_STEPS - 1))
+    first, last = _SINGULAR_SPAN_RAD
+    h = torch.logspace(math.log10(first), math.log10(last), _SINGULAR_STEPS, dtype=p.dtype,
+                       device=p.device)
+    ratio = (last / first) ** (1 / (_SINGULAR_STEPS - 1))
     near = torch.cat([-h.flip(0), torch.zeros_like(h[:1]), h])
-    near_cell = torch.cat([h.flip(0), h[:1], h]) * (ratio - 1) + 1e-7
+    near_cell = torch.cat([h.flip(0), h[:1], h]) * (ratio - 1) + _SINGULAR_CELL_FLOOR_RAD
     rows = torch.zeros_like(g_s)[:, None]  # broadcasts to the batch (no size read off it)
     gamma = torch.cat([uniform[None, :] + rows, g_s[:, None] + near[None, :]], -1)
     gamma = torch.remainder(gamma + math.pi, 2 * math.pi) - math.pi

@@ -359,8 +359,16 @@ class SafePlanner(nn.Module):
     refused as 'unreachable'.
     """
 
-    def __init__(self, planner: nn.Module, envelope: Envelope, dt_s: float) -> None:
+    def __init__(self, planner: nn.Module, envelope: Envelope, dt_s: float,
+                 body: Any = None) -> None:
         super().__init__()
+        from pipeline.core.dynamics import DE_LEVA_MALE, DEFAULT_EXO, device_model_arrays
+
+        # The torque check's inertias: the device model's (`executability.body_from_params`);
+        # None = the library's assumed exoskeleton and de Leva's table.
+        self.exo = DEFAULT_EXO if body is None else body.exo
+        self.arm = DE_LEVA_MALE if body is None else body.arm
+        self.device_arrays = device_model_arrays(self.exo, self.arm, body_mass_kg=envelope.body_mass_kg)
         self.planner = planner
         self.flags_reach = callable(getattr(planner, "plan_with_status", None))
         self.n_subtasks = envelope.n_subtasks
@@ -424,7 +432,8 @@ class SafePlanner(nn.Module):
         nv = n_valid[None, :, None]
         planned = steps < nv  # the plan's own samples
         qdd = central_acceleration(qd, self.dt_s)
-        params = link_components_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2], self.body_mass_kg)
+        params = link_components_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2], self.body_mass_kg,
+                                       exo=self.exo, arm=self.arm)
         tau = inverse_dynamics_torch(q, qd, qdd, params, joint_axis=0)  # (5, B, T)
 
         # Per-sample failures (5, B, T), written as "not inside" so that NaN fails every check.

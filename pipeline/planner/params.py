@@ -104,8 +104,8 @@ class ExecutabilityParams(Section):
     end_speed_rad_s: float = Field(default=0.01, gt=0, le=1.0)  # "ends at rest"
     start_tolerance_rad: float = Field(default=1e-6, gt=0, le=0.1)  # first sample = current
     limit_tolerance: float = Field(default=1e-9, ge=0, le=1e-3)  # rounding slack
-    # Joint acceleration limits sAA..wPS [deg/s²], the artifact envelope's
-    # (`export.acceleration_deg_s2`, which must not be looser); null: unconstrained.
+    # Joint acceleration limits sAA..wPS [deg/s²] (the artifact envelope checks the same);
+    # null: unconstrained.
     acceleration_deg_s2: tuple[float, float, float, float, float] | None = (5000.0,) * 5
     # SEA peak torques of sAA, sFE, sIE, eFE [Nm] (paper 2.1.1).
     sea_peak_nm: tuple[float, float, float, float] = (60.0, 60.0, 30.0, 30.0)

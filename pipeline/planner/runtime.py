@@ -510,13 +510,25 @@ class Planner(torch.nn.Module):
         def held(part: torch.Tensor) -> torch.Tensor:  # (5, B, T), its sample n_valid - 1 on
             return torch.where(planned, part, part.gather(2, end))
 
+        if _one_subtask(idx):
+            # One window for every row: a batched matrix product over the joints (BLAS), the
+            # same sums as `rows_sum` in another order (~1e-16 apart).
+            def parts(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                m = m[:, :, 0].to(DTYPE)  # (5, R, T)
+                return (torch.einsum("jrb,jrt->jbt", c[:, :nb], m[:, :nb]),
+                        torch.einsum("jrb,jrt->jbt", c[:, nb:], m[:, nb:]))
+
+            (base_q, force_q), (base_v, force_v) = parts(pos), parts(vel)
+        else:
+            base_q, force_q = rows_sum(pos, 0, nb), rows_sum(pos, nb, n_rows)
+            base_v, force_v = rows_sum(vel, 0, nb), rows_sum(vel, nb, n_rows)
         # Both parts hold their own last planned sample, so q does too, bit for bit, and the
         # guard sees the held samples as they are planned.
-        base = held(rows_sum(pos, 0, nb))
-        forcing = held(rows_sum(pos, nb, n_rows))
+        base = held(base_q)
+        forcing = held(force_q)
         lam = self._guard(base, forcing)[..., None]  # (5, B, 1)
         q = base + forcing * lam
-        qd_raw = rows_sum(vel, 0, nb) + rows_sum(vel, nb, n_rows) * lam
+        qd_raw = base_v + force_v * lam
         qd = torch.where(planned, qd_raw / self.tau[idx][None, :, None], 0.0)
         return q.permute(1, 2, 0), qd.permute(1, 2, 0)
 

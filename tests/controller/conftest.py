@@ -1,5 +1,5 @@
-"""Fixtures of the C++ consumer tests."""
+"""Fixtures of the C++ runtime tests."""
 
-from tests.helpers.controller import binary, package
+from tests.helpers.controller import binary, build_dir, package
 
-__all__ = ["binary", "package"]
+__all__ = ["binary", "build_dir", "package"]

@@ -1,16 +1,15 @@
-"""Shared pieces of the export/controller tests: a stand-in planner and a small artifact.
+"""Shared pieces of the envelope tests: a stand-in planner behind a test envelope.
 
 The stand-in has the runtime planner's signature and shape (stacked per-subtask networks -> DMP-
-like weights and goals -> trajectories as precomputed linear maps on a fixed grid) but is small,
-so AOTInductor compiles it quickly. No tests live here.
+like weights and goals -> trajectories on a fixed grid) but is small and analytic, so the
+envelope's checks can be driven to each refusal on purpose. No tests live here. (The artifact
+tests use a real planner exported by the real stage: `tests.helpers.small_artifact`.)
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +17,8 @@ import torch
 from torch import nn
 
 from pipeline.cli import load_all_params
-from pipeline.core.kinematics import JOINTS
 from pipeline.core.tasks import SUBTASK_IDS, SUBTASKS, TASKS
-from pipeline.export import freeze
-from pipeline.planner import artifact, envelope
+from pipeline.planner import envelope
 
 REPO = Path(__file__).resolve().parents[2]
 MECH_DEG = np.rad2deg(load_all_params(REPO / "params.yaml").limits.mechanical_deg.as_array_rad())
@@ -146,68 +143,6 @@ def good_inputs(batch: int = 11, seed: int = 3) -> tuple[torch.Tensor, ...]:
     arm = rng.uniform(0.305, 0.375, (batch, 2))
     q0 = REST + rng.normal(0, 0.01, (batch, 5))
     return tuple(torch.tensor(a) for a in (index, ctx, arm, q0, np.zeros((batch, 5))))
-
-
-def core_manifest(planner: StandInPlanner, cpu_baseline: str = "x86-64-v3") -> dict:
-    n_valid = planner.n_valid_table.tolist()
-    return {
-        "subtasks": list(SUBTASK_IDS),
-        "time_grid": {"dt_s": planner.dt_s, "rate_hz": 1 / planner.dt_s,
-                      "t_max_steps": planner.h.shape[1],
-                      "n_valid": dict(zip(SUBTASK_IDS, n_valid, strict=True))},
-        "cpu_baseline": freeze.cpu_baseline(cpu_baseline),
-    }
-
-
-def build_test_manifest(planner: StandInPlanner, env: envelope.Envelope,
-                        cpu_baseline: str = "x86-64-v3") -> dict:
-    """A manifest with every required key (test artifacts; the stage writes the real one)."""
-    core = core_manifest(planner, cpu_baseline)
-    return {
-        "schema_version": artifact.SCHEMA_VERSION, "joints": list(JOINTS),
-        "units": {"q": "rad", "qd": "rad/s", "context": "m", "arm_lengths": "m"},
-        **core, "subtask_table": {s: i for i, s in enumerate(SUBTASK_IDS)},
-        "inputs": [], "outputs": [], "limits": {}, "envelope": env.to_json(),
-        "status_codes": {str(b): {"name": n, "meaning": m}
-                         for b, (n, m) in envelope.STATUS.items()},
-        "example_request": artifact.example_request(good_inputs(1)),
-        "files": [artifact.PT2_FILE, artifact.AOTI_FILE],
-    }
-
-
-
-
-def build_small_artifact(out_dir: Path, aoti: bool = True, velocity: bool = False,
-                         cpu_baseline: str = "x86-64-v3") -> Path:
-    """Freeze the stand-in behind the test envelope into `out_dir` (cached by source hash).
-
-    velocity=True uses the envelope of `velocity_case` (a limit one accepted request exceeds);
-    `cpu_baseline` is the AOTI package's (`pipeline.export.freeze.cpu_baseline`).
-    """
-    sources = (envelope.__file__, artifact.__file__, freeze.__file__, __file__)
-    key_src = "".join(Path(p).read_text() for p in sources)
-    key = hashlib.sha256(f"{key_src}{torch.__version__}{aoti}{velocity}{cpu_baseline}"
-                         .encode()).hexdigest()
-    stamp = out_dir / "cache-key"
-    if stamp.exists() and stamp.read_text() == key[:16]:
-        return out_dir
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True)
-    planner = StandInPlanner()
-    env = velocity_case(planner)[0] if velocity else make_envelope()
-    safe = safe_planner(planner, env)
-    torch.export.save(freeze.export_program(safe, dynamic_batch=True), out_dir / artifact.PT2_FILE)
-    manifest = build_test_manifest(planner, env, cpu_baseline)
-    if aoti:
-        freeze.compile_aoti(freeze.export_program(safe, dynamic_batch=False),
-                            out_dir / artifact.AOTI_FILE, freeze.aoti_metadata(manifest),
-                            baseline=manifest["cpu_baseline"])
-    else:
-        manifest["files"] = [artifact.PT2_FILE]
-    freeze.write_artifact_files(out_dir, manifest)
-    stamp.write_text(key[:16])
-    return out_dir
 
 
 def refusal_cases() -> dict[str, tuple[torch.Tensor, ...]]:

@@ -1,61 +1,70 @@
-"""Building and running the C++ consumer (controller/) against small test artifacts."""
+"""Building and running the C++ runtime (controller/) against a small exported artifact."""
 
 from __future__ import annotations
 
-import math
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-import torch
 
-from pipeline.core.tasks import SUBTASK_IDS
-from tests.helpers.artifact import REPO, build_small_artifact
+from tests.helpers.export_root import prepare_root
 
+REPO = Path(__file__).resolve().parents[2]
 BUILD = REPO / "build" / "controller"
-TARGETS = ("exo_plan", "exo_double_buffer", "exo_planner_checks")
 # exo::Status, the exit codes of exo_plan (controller/include/exo_planner.h).
 EXIT = {"ok": 0, "runtime_error": 1, "usage": 2, "refused": 3, "bad_input": 4, "integrity": 5,
-        "unsupported_cpu": 6}
+        "not_open": 7}
 
 
-def build_controller() -> Path:
-    """cmake + build of controller/ into build/controller (incremental); the build directory."""
+def build_controller(build: Path = BUILD, sanitize: bool = False) -> Path:
+    """cmake + build of controller/ into `build` (incremental); the build directory."""
     if shutil.which("cmake") is None or shutil.which("g++") is None:
-        pytest.fail("cmake and g++ are needed to build controller/ (see controller/README)")
-    prefix = torch.utils.cmake_prefix_path
-    subprocess.run(["cmake", "-S", str(REPO / "controller"), "-B", str(BUILD),
-                    f"-DCMAKE_PREFIX_PATH={prefix}"], check=True, capture_output=True)
-    build = subprocess.run(["cmake", "--build", str(BUILD), "-j1"], capture_output=True, text=True)
-    assert build.returncode == 0, build.stdout[-4000:] + build.stderr[-4000:]
-    return BUILD
+        pytest.fail("cmake and g++ are needed to build controller/ (see controller/README.md)")
+    flags = [f"-DEXO_SANITIZE={'ON' if sanitize else 'OFF'}", "-DCMAKE_BUILD_TYPE=Release"]
+    conf = subprocess.run(["cmake", "-S", str(REPO / "controller"), "-B", str(build), *flags],
+                          capture_output=True, text=True)
+    assert conf.returncode == 0, conf.stdout[-4000:] + conf.stderr[-4000:]
+    done = subprocess.run(["cmake", "--build", str(build), "-j2"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
+    return build
+
+
+def export_small_artifact(root: Path, edit=None) -> Path:
+    """The real export stage on a small synthetic fit/train output (`prepare_root`) in `root`;
+    `edit(params_dict)` may change params.yaml first. Returns ``root / data/planner``."""
+    import yaml
+
+    prepare_root(root)
+    if edit is not None:
+        params = yaml.safe_load((root / "params.yaml").read_text())
+        edit(params)
+        (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "export", "--params",
+                           str(root / "params.yaml")], cwd=root, capture_output=True, text=True,
+                          timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return root / "data" / "planner"
 
 
 @pytest.fixture(scope="module")
-def binary() -> Path:
-    return build_controller() / "exo_plan"
+def build_dir() -> Path:
+    return build_controller()
 
 
 @pytest.fixture(scope="module")
-def package() -> Path:
-    """The small test artifact's directory (manifest, SHA256SUMS, planner_aoti.pt2)."""
-    return build_small_artifact(BUILD / "test-artifact")
+def binary(build_dir: Path) -> Path:
+    return build_dir / "exo_plan"
 
 
-def args_of(row: tuple[torch.Tensor, ...], by_index: bool = False) -> list[str]:
-    index, ctx, arm, q0 = (t[0] for t in row[:4])
-    fmt = lambda v: repr(float(v)) if math.isfinite(float(v)) else str(float(v))  # noqa: E731
-    sub = (["--subtask-index", str(int(index))] if by_index or not 0 <= int(index) < 11
-           else ["--subtask", SUBTASK_IDS[int(index)]])
-    out = [*sub, "--context", *map(fmt, ctx), "--arm", *map(fmt, arm),
-           "--q-start", *map(fmt, q0)]
-    if len(row) > 4:
-        out += ["--qd-start", *map(fmt, row[4][0])]
-    return out
+@pytest.fixture(scope="module")
+def package(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small description exported by the real stage (manifest, arrays, SHA256SUMS)."""
+    return export_small_artifact(tmp_path_factory.mktemp("artifact"))
 
 
 def run(binary: Path, package: Path, extra: list[str], env: dict | None = None,
         prefix: list[str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*(prefix or []), str(binary), str(package), *extra],
-                          capture_output=True, text=True, timeout=timeout, cwd=BUILD, env=env)
+                          capture_output=True, text=True, timeout=timeout, env=env)

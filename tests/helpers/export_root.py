@@ -46,7 +46,7 @@ def fake_networks(data: dict, hidden: int = 4, seed: int = 0) -> dict:
 DATASET = {"drink": 24, "pour": 16, "shap": 24}
 
 
-def prepare_root(root: Path, aoti: bool = False, rate_hz: float = 100.0) -> Path:
+def prepare_root(root: Path, rate_hz: float = 100.0) -> Path:
     """Synthetic fit/train outputs and params in `root`, ready for the stage."""
     data = make_dataset(DATASET, repetitions=1)
     write_dataset(root, data)
@@ -54,16 +54,18 @@ def prepare_root(root: Path, aoti: bool = False, rate_hz: float = 100.0) -> Path
     torch.save(fake_networks(data), root / "data/models/networks.pt")
     params = yaml.safe_load((root / "params.yaml").read_text())
     params["planner"]["rate_hz"] = rate_hz
-    params["export"]["aoti"] = aoti  # AOTInductor is exercised by tests/test_controller.py
     params["export"]["workspace_margin_m"] = 0.05
+    params["export"]["replan_plans_per_batch"] = 1  # 100 Hz: a 20 ms replan is every 2nd sample
     # The synthetic goals and weights are not a human's: widen the limits so that plans are
     # accepted here (the refusals are unit-tested in test_export.py / test_controller.py).
     limits = params["limits"]
     limits["mechanical_deg"] = {j: [-200.0, 200.0] for j in limits["mechanical_deg"]}
     limits["velocity_deg_s"] = {j: 5000.0 for j in limits["velocity_deg_s"]}
-    params["export"]["acceleration_deg_s2"] = [1.0e6] * 5
-    params["export"]["sea_peak_nm"] = [None] * 5
-    params["export"]["end_speed_rad_s"] = 1.0
+    ex = params["executability"]  # the device model the envelope checks
+    ex["acceleration_deg_s2"] = [1.0e6] * 5
+    ex["sea_peak_nm"] = [1.0e6] * 4
+    ex["wps_peak_nm"] = None
+    ex["end_speed_rad_s"] = 1.0
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     (root / "reports").mkdir(exist_ok=True)
     (root / "reports/evaluation.json").write_text(json.dumps({"success_pct": 97.5}))

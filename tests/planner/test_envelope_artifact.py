@@ -1,10 +1,6 @@
-"""The frozen planner (pipeline.export): envelope, refusals, manifest/hash checks, parity."""
+"""The safety envelope (pipeline.planner.envelope): workspace, refusals, status word, dynamics."""
 
 from __future__ import annotations
-
-import json
-import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,13 +10,10 @@ from hypothesis import strategies as st
 
 from pipeline.core import dynamics
 from pipeline.core.tasks import SUBTASK_IDS
-from pipeline.export import freeze
-from pipeline.planner import artifact, envelope
+from pipeline.planner import envelope
 from tests.helpers.artifact import (
     REFUSAL_REASON,
-    REPO,
     StandInPlanner,
-    build_small_artifact,
     good_inputs,
     make_envelope,
     refusal_cases,
@@ -40,12 +33,6 @@ def planner() -> StandInPlanner:
 @pytest.fixture(scope="module")
 def safe(planner: StandInPlanner) -> envelope.SafePlanner:
     return safe_planner(planner)
-
-
-@pytest.fixture(scope="module")
-def artifact_dir() -> Path:
-    # .pt2 only: the AOTI package is built (and cached) by the controller tests.
-    return build_small_artifact(REPO / "build" / "controller" / "test-artifact-py", aoti=False)
 
 
 def test_object_halfspaces_square_closed_form() -> None:
@@ -261,84 +248,6 @@ def test_replan_mid_motion_is_continuous(planner) -> None:
             assert float((q3[0, 1] - q[0, k + 1]).abs().max()) > float(acc * dt**2)
 
 
-def test_loader_plans_and_refuses_with_names(artifact_dir: Path) -> None:
-    frozen = artifact.load_planner(artifact_dir)
-    inputs = good_inputs(4)
-    plan = frozen.plan([SUBTASK_IDS[i] for i in inputs[0]], inputs[1], inputs[2], inputs[3],
-                       inputs[4])
-    assert plan.q.shape[0] == 4 and np.isfinite(plan.q[0, : plan.n_valid[0]]).all()
-    bad = refusal_cases()["start_far_from_trajectory_start"]
-    with pytest.raises(artifact.PlannerRefusal, match="start_far_from_trajectory_start") as info:
-        frozen.plan("1-1", bad[1], bad[2], bad[3])
-    assert info.value.reasons == [["start_far_from_trajectory_start"]]
-    with pytest.raises(KeyError, match="9-9"):
-        frozen.plan("9-9", bad[1], bad[2], bad[3])
-
-
-def test_loader_refuses_modified_file(artifact_dir: Path, tmp_path: Path) -> None:
-    copy = tmp_path / "planner"
-    shutil.copytree(artifact_dir, copy)
-    with open(copy / artifact.PT2_FILE, "ab") as fh:
-        fh.write(b"\0")
-    with pytest.raises(artifact.PlannerArtifactError, match=r"planner\.pt2: SHA-256"):
-        artifact.load_planner(copy)
-
-
-@pytest.mark.parametrize("edit", ["schema", "missing_key", "missing_file", "no_manifest", "json"])
-def test_loader_refuses_bad_manifest(artifact_dir: Path, tmp_path: Path, edit: str) -> None:
-    copy = tmp_path / "planner"
-    shutil.copytree(artifact_dir, copy)
-    path = copy / artifact.MANIFEST_FILE
-    manifest = json.loads(path.read_text())
-    if edit == "schema":
-        manifest["schema_version"] = "2.0"
-    elif edit == "missing_key":
-        del manifest["envelope"]
-    elif edit == "missing_file":
-        (copy / artifact.PT2_FILE).unlink()
-    if edit in ("schema", "missing_key"):
-        path.write_text(json.dumps(manifest))
-    if edit == "no_manifest":
-        path.unlink()
-    elif edit == "json":
-        path.write_text("{not json")
-    match = {"schema": "schema_version", "missing_key": "missing keys", "missing_file": "missing",
-             "no_manifest": "no manifest", "json": "not valid JSON"}[edit]
-    with pytest.raises(artifact.PlannerArtifactError, match=match):
-        artifact.load_planner(copy)
-
-
-def test_sha256sums_cover_every_file(artifact_dir: Path) -> None:
-    lines = (artifact_dir / artifact.SUMS_FILE).read_text().split("\n")
-    sums = dict(reversed(line.split("  ")) for line in lines if line)
-    for name, digest in sums.items():
-        assert artifact.sha256_file(artifact_dir / name) == digest
-    assert artifact.MANIFEST_FILE in sums and artifact.PT2_FILE in sums
-
-
-def test_parity_in_fresh_process_without_project(artifact_dir: Path, safe) -> None:
-    good = good_inputs(40, seed=11)
-    bad = refusal_cases()
-    rows = [torch.cat([g, *[c[k] for c in bad.values()]]) for k, g in enumerate(good)]
-    result = freeze.parity_fresh_process(artifact_dir / artifact.PT2_FILE, safe, rows, chunk=16)
-    assert result.n_rows == 40 + len(bad)
-    assert result.n_refused == len(bad) and result.n_valid_mismatch == 0
-    assert result.max_abs_q_rad <= 1e-6 and result.max_abs_qd_rad_s <= 1e-6
-    assert result.project_importable_in_child is False
-
-
-def test_parity_detects_a_different_planner(artifact_dir: Path) -> None:
-    other = safe_planner(StandInPlanner(seed=7))
-    result = freeze.parity_fresh_process(artifact_dir / artifact.PT2_FILE, other, good_inputs(8))
-    assert result.max_abs_q_rad > 1e-6
-
-
-def test_exported_dynamic_batch(artifact_dir: Path) -> None:
-    module = torch.export.load(str(artifact_dir / artifact.PT2_FILE)).module()
-    for batch in (1, 2, 50):
-        assert module(*good_inputs(batch))[3].shape == (batch,)
-
-
 def test_training_contexts_accepted_at_margin_zero(planner: StandInPlanner) -> None:
     env = make_envelope(workspace_margin_m=0.0, max_start_deviation_rad=0.2)
     safe0 = safe_planner(planner, env)
@@ -396,7 +305,3 @@ def test_unreachable_rows_are_refused_by_name_and_the_others_kept() -> None:
         else:
             assert int(status[row]) == int(ref[3][row]) == 0
             assert torch.equal(q[row], ref[0][row]) and torch.equal(qd[row], ref[1][row])
-    # the flag is part of the exported graph (what the artifact and the C++ library run)
-    exported = freeze.export_program(flagged, dynamic_batch=True)
-    with torch.no_grad():
-        assert torch.equal(exported.module()(*inputs)[3], status)

@@ -1,0 +1,510 @@
+// exo::Planner: networks -> anthropometry adaptation -> rollout -> safety envelope, one request
+// at a time, exactly as pipeline.planner (Planner + SafePlanner) computes them in batches.
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "adaptation.h"
+#include "description.h"
+#include "dynamics.h"
+#include "exo_planner.h"
+#include "rollout.h"
+#include "sha256.h"
+
+namespace exo {
+
+namespace {
+
+// Status word layout (docs/artifact.md "Status word"); the bit names come from the manifest.
+constexpr std::int64_t kReasonMask = 0xFFFF;
+constexpr int kJointShift = 16, kSampleShift = 20;
+constexpr std::int64_t kNoJoint = 15;
+constexpr std::int64_t kNonFinite = 1, kUnknownSubtask = 2, kOutsideWorkspace = 4,
+                       kPaddingNotZero = 8, kArmOutOfRange = 16, kStartFar = 32,
+                       kPositionOut = 64, kVelocityOver = 128, kStartMismatch = 256,
+                       kNotAtRest = 512, kAccelerationOver = 1024, kTorqueOver = 2048,
+                       kUnreachable = 4096;
+
+double elapsed_us(std::chrono::steady_clock::time_point since) {
+  return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - since)
+      .count();
+}
+
+}  // namespace
+
+struct Planner::Impl {
+  Description d;
+  RolloutTables rollout;
+  AdaptationModel adaptation;
+  DeviceModel device;
+  std::int64_t S = 0, O = 0, F = 0, T = 0;
+  double q_low[5], q_high[5], qd_max[5], qdd_max[5], torque_max[5];  // tolerance included
+};
+
+struct Workspace::Buffers {
+  std::vector<double> adaptation_scratch, weights, kw;
+  // Joint-major (5, T): the plan's two parts, then q, qd, qdd, torque.
+  std::vector<double> base_q, base_v, force_q, force_v, q, qd, qdd, tau;
+};
+
+Workspace::Workspace(const Planner& planner) : buffers_(new Buffers), owner_(planner.impl()) {
+  const Planner::Impl* p = planner.impl();
+  if (!p) return;
+  const std::size_t n = std::size_t(5 * p->T);
+  buffers_->adaptation_scratch.assign(adaptation_scratch_doubles(p->adaptation), 0.0);
+  buffers_->weights.assign(std::size_t(5 * (p->O - 1)), 0.0);
+  buffers_->kw.assign(std::size_t(p->O), 0.0);
+  for (auto* v : {&buffers_->base_q, &buffers_->base_v, &buffers_->force_q, &buffers_->force_v,
+                  &buffers_->q, &buffers_->qd, &buffers_->qdd, &buffers_->tau}) {
+    v->assign(n, 0.0);
+  }
+}
+Workspace::~Workspace() = default;
+
+void Trajectory::reserve(const Planner& planner) {
+  q.reserve(std::size_t(planner.t_max() * kJoints));
+  qd.reserve(std::size_t(planner.t_max() * kJoints));
+}
+
+const char* status_name(Status s) {
+  switch (s) {
+    case Status::kOk: return "ok";
+    case Status::kRuntimeError: return "runtime_error";
+    case Status::kUsage: return "usage";
+    case Status::kRefused: return "refused";
+    case Status::kBadInput: return "bad_input";
+    case Status::kIntegrity: return "integrity";
+    case Status::kNotOpen: return "not_open";
+  }
+  return "unknown";
+}
+
+Planner::Planner() = default;
+Planner::~Planner() = default;
+
+bool Planner::is_open() const { return impl_ != nullptr; }
+
+Status Planner::open(const std::string& dir, std::string* error) {
+  impl_.reset();
+  std::unique_ptr<Impl> p;
+  try {
+    p.reset(new Impl);
+    LoadFailure failure = LoadFailure::kNone;
+    if (!load_description(dir, &p->d, error, &failure)) return Status::kIntegrity;
+    const Description& d = p->d;
+    p->S = d.dims.at("S");
+    p->O = d.dims.at("O");
+    p->F = d.dims.at("F");
+    p->T = d.t_max;
+    p->rollout = build_rollout_tables(d);
+    AdaptationModel& a = p->adaptation;
+    a.n_subtasks = int(p->S);
+    a.hidden = int(d.dims.at("M"));
+    a.n_out = int(p->O);
+    a.W1 = d.f("W1"); a.b1 = d.f("b1"); a.W2 = d.f("W2"); a.b2 = d.f("b2");
+    a.x_mean = d.f("x_mean"); a.x_std = d.f("x_std");
+    a.y_mean = d.f("y_mean"); a.y_std = d.f("y_std");
+    a.target_sel = d.f("target_sel"); a.target_off = d.f("target_off");
+    a.adapt = d.f("adapt"); a.palm_dir = d.f("palm_dir"); a.palm_fix = d.f("palm_fix");
+    a.palm_axis = d.f("palm_axis");
+    for (int j = 0; j < 5; ++j) {
+      a.limits[j][0] = d.f("limits")[2 * j];
+      a.limits[j][1] = d.f("limits")[2 * j + 1];
+      a.rest_q[j] = d.f("rest_q")[j];
+    }
+    a.has_rest = d.has_rest;
+    a.loops = d.loops;
+    a.swivel_grid = d.swivel_grid;
+    a.swivel_levels = d.swivel_levels;
+    a.swivel_points = d.swivel_points;
+    a.reach_tolerance_m = d.reach_tolerance_m;
+    // PENDING a.tie_rad = d.tie_rad;
+    // PENDING a.orientation_slack_rad = d.orientation_slack_rad;
+    // PENDING a.singular_steps = d.singular_steps;
+    // PENDING a.singular_first_rad = d.singular_first_rad;
+    // PENDING a.singular_last_rad = d.singular_last_rad;
+    // PENDING a.singular_cell_floor_rad = d.singular_cell_floor_rad;
+    DeviceModel& m = p->device;
+    for (int j = 0; j < 5; ++j) {
+      m.exo_mass[j] = d.f("device.exo_mass")[j];
+      m.exo_com_fraction[j] = d.f("device.exo_com_fraction")[j];
+      for (int k = 0; k < 3; ++k) {
+        m.exo_com_offset[j][k] = d.f("device.exo_com_offset")[3 * j + k];
+        m.exo_inertia_diag[j][k] = d.f("device.exo_inertia_diag")[3 * j + k];
+      }
+    }
+    for (int s = 0; s < 3; ++s) {
+      m.segment_mass_fraction[s] = d.f("device.segment_mass_fraction")[s];
+      m.segment_com_fraction[s] = d.f("device.segment_com_fraction")[s];
+      for (int k = 0; k < 3; ++k) m.segment_gyration[s][k] = d.f("device.segment_gyration")[3 * s + k];
+    }
+    m.hand_length_ratio = d.f("device.hand_length_ratio")[0];
+    m.body_mass_kg = d.f("device.body_mass_kg")[0];
+    m.gravity = d.f("device.gravity")[0];
+    const double tol = d.tolerance;
+    for (int j = 0; j < 5; ++j) {
+      p->q_low[j] = d.f("q_low")[j] - tol;
+      p->q_high[j] = d.f("q_high")[j] + tol;
+      p->qd_max[j] = d.f("qd_max")[j] + tol;
+      p->qdd_max[j] = d.f("qdd_max")[j] + tol;
+      p->torque_max[j] = d.f("torque_max")[j] + tol;
+    }
+  } catch (const std::exception& ex) {
+    if (error) *error = std::string("open ") + dir + ": " + ex.what();
+    return Status::kRuntimeError;
+  }
+  impl_ = std::move(p);
+  return Status::kOk;
+}
+
+Status Planner::plan(const Request& r, Workspace* ws, Trajectory* out, std::string* error) const {
+  if (!out) {
+    if (error) *error = "plan: null trajectory";
+    return Status::kBadInput;
+  }
+  out->q.clear();
+  out->qd.clear();
+  out->n_valid = 0;
+  out->status = 0;
+  if (!impl_) {
+    if (error) *error = "plan: the planner is not open";
+    return Status::kNotOpen;
+  }
+  out->dt_s = impl_->d.dt_s;
+  // The plan lands in the trajectory's own storage (t_max x 5 once reserved), then is cut to
+  // n_valid samples: no copy, and no allocation when reserve() was called.
+  const std::size_t full = std::size_t(impl_->T * kJoints);
+  out->q.resize(full);
+  out->qd.resize(full);
+  std::int64_t n_valid = 0, status = 0;
+  Status s = plan_into(r, ws, out->q.data(), out->qd.data(), &n_valid, &status);
+  out->status = status;
+  if (s != Status::kOk || status != 0) {
+    out->q.clear();
+    out->qd.clear();
+    if (s == Status::kOk) s = Status::kRefused;
+    if (s == Status::kBadInput && error) *error = "plan: workspace missing or of another planner";
+    return s;
+  }
+  out->n_valid = n_valid;
+  out->q.resize(std::size_t(n_valid * kJoints));
+  out->qd.resize(std::size_t(n_valid * kJoints));
+  return Status::kOk;
+}
+
+Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double* qd_out,
+                          std::int64_t* n_valid_out, std::int64_t* status_out,
+                          PartTimes* times) const {
+  if (!impl_) return Status::kNotOpen;
+  if (!ws || ws->owner() != impl_.get() || !q_out || !qd_out || !n_valid_out || !status_out) {
+    return Status::kBadInput;
+  }
+  const Impl& p = *impl_;
+  const Description& d = p.d;
+  Workspace::Buffers& b = *ws->buffers();
+  const std::int64_t T = p.T;
+  auto t0 = std::chrono::steady_clock::now();
+
+  // Inputs: a non-finite number or an unknown subtask is reported alone (SafePlanner).
+  bool finite = true;
+  for (double v : r.context) finite &= std::isfinite(v);
+  for (double v : r.arm_lengths) finite &= std::isfinite(v);
+  for (double v : r.q_start) finite &= std::isfinite(v);
+  for (double v : r.qd_start) finite &= std::isfinite(v);
+  const bool known = r.subtask_index >= 0 && r.subtask_index < p.S;
+  const std::int64_t input_bits = (finite ? 0 : kNonFinite) | (known ? 0 : kUnknownSubtask);
+  auto refuse = [&](std::int64_t status) {
+    const double nan = std::numeric_limits<double>::quiet_NaN();
+    std::fill(q_out, q_out + T * kJoints, nan);
+    std::fill(qd_out, qd_out + T * kJoints, nan);
+    *n_valid_out = 0;
+    *status_out = status;
+    return Status::kOk;
+  };
+  if (input_bits) return refuse(input_bits | (kNoJoint << kJointShift));
+  const std::int64_t s = r.subtask_index;
+  const double* ctx = r.context.data();
+  const double* arm = r.arm_lengths.data();
+  const double* q0 = r.q_start.data();
+  const double* qd0 = r.qd_start.data();
+
+  // The request against what the planner was trained for.
+  std::int64_t checks = 0;
+  {
+    const double* used = d.f("context_used") + s * kContext;
+    const double* lo = d.f("context_low") + s * kContext;
+    const double* hi = d.f("context_high") + s * kContext;
+    bool padding_ok = true, in_box = true, in_hull = true;
+    for (int w = 0; w < kContext; ++w) {
+      const bool pad = used[w] < 0.5;
+      if (pad) padding_ok &= ctx[w] == 0.0;
+      else in_box &= ctx[w] >= lo[w] && ctx[w] <= hi[w];
+    }
+    const double* normals = d.f("facet_normals") + s * p.F * kContext;
+    const double* offsets = d.f("facet_offsets") + s * p.F;
+    for (std::int64_t f = 0; f < p.F; ++f) {
+      double dot = 0.0;
+      for (int w = 0; w < kContext; ++w) dot += normals[f * kContext + w] * ctx[w];
+      in_hull &= dot + offsets[f] <= d.tolerance;
+    }
+    bool arm_ok = true;
+    for (int k = 0; k < 2; ++k) {
+      arm_ok &= arm[k] >= d.f("arm_low")[k] && arm[k] <= d.f("arm_high")[k];
+    }
+    if (!(in_box && in_hull)) checks |= kOutsideWorkspace;
+    if (!padding_ok) checks |= kPaddingNotZero;
+    if (!arm_ok) checks |= kArmOutOfRange;
+  }
+  int box_joint = -1;
+  {
+    const double* lo = d.f("start_low") + s * kJoints;
+    const double* hi = d.f("start_high") + s * kJoints;
+    for (int j = 0; j < kJoints && box_joint < 0; ++j) {
+      if (!(q0[j] >= lo[j] && q0[j] <= hi[j])) box_joint = j;
+    }
+    if (box_joint >= 0) checks |= kStartFar;
+  }
+  if (times) times->request_checks += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+
+  // Networks and the anthropometry adaptation.
+  double goals[kJoints];
+  bool reachable = true;
+  adapt_request(p.adaptation, int(s), ctx, arm, goals, b.weights.data(), &reachable,
+                b.adaptation_scratch.data());
+  if (!reachable) checks |= kUnreachable;
+  if (times) times->networks_adaptation += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+
+  // Rollout, per joint, and the range guard's lambda.
+  const std::int64_t nv = d.i("n_valid")[s];
+  const double tau = d.f("tau")[s];
+  const int n_weights = int(p.O - 1);
+  for (int j = 0; j < kJoints; ++j) {
+    const JointRollout& jt = p.rollout.at(s, j);
+    const bool goal_mode = d.f("goal_mode")[s * kJoints + j] > 0.5;
+    const double k = goal_mode ? goals[j] - q0[j] : d.f("amplitude")[s * kJoints + j];
+    const double* w = b.weights.data() + j * n_weights;
+    for (int i = 0; i < jt.n_kernels; ++i) b.kw[std::size_t(i)] = k * w[i];
+    double* bq = b.base_q.data() + j * T;
+    double* bv = b.base_v.data() + j * T;
+    double* fq = b.force_q.data() + j * T;
+    double* fv = b.force_v.data() + j * T;
+    rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv, fq, fv);
+    double lambda = 1.0;
+    if (d.range_guard) {
+      const double lo = d.f("limits")[2 * j], hi = d.f("limits")[2 * j + 1];
+      double least = std::numeric_limits<double>::infinity();
+      for (std::int64_t t = 0; t < nv; ++t) {
+        const double f = fq[t];
+        if (f != 0.0) least = std::min(least, ((f > 0) ? hi - bq[t] : lo - bq[t]) / f);
+      }
+      lambda = std::min(std::max(least, 0.0), 1.0);
+    }
+    double* qj = b.q.data() + j * T;
+    double* vj = b.qd.data() + j * T;
+    for (std::int64_t t = 0; t < nv; ++t) {
+      qj[t] = bq[t] + fq[t] * lambda;
+      vj[t] = (bv[t] + fv[t] * lambda) / tau;
+    }
+  }
+  if (times) times->rollout += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+
+  // Per-sample checks: the earliest failing sample (then the lowest joint) is the detail.
+  std::int64_t sample_bits = 0;
+  std::int64_t where = T * kJoints;  // sample * 5 + joint of the earliest failure
+  auto fail_at = [&](std::int64_t t, int j, std::int64_t bit) {
+    sample_bits |= bit;
+    where = std::min(where, t * kJoints + j);
+  };
+  for (int j = 0; j < kJoints; ++j) {
+    const double* qj = b.q.data() + j * T;
+    const double* vj = b.qd.data() + j * T;
+    const double lo = p.q_low[j], hi = p.q_high[j], vmax = p.qd_max[j];
+    for (std::int64_t t = 0; t < nv; ++t) {
+      if (!(qj[t] >= lo && qj[t] <= hi)) fail_at(t, j, kPositionOut);
+      if (!(std::fabs(vj[t]) <= vmax)) fail_at(t, j, kVelocityOver);
+    }
+    const double start_err = std::max(std::fabs(qj[0] - q0[j]), std::fabs(vj[0] - qd0[j]));
+    if (!(start_err <= d.start_tolerance)) fail_at(0, j, kStartMismatch);
+    if (!(std::fabs(vj[nv - 1]) <= d.end_speed)) fail_at(nv - 1, j, kNotAtRest);
+  }
+  if (times) times->range_velocity_checks += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+  // Accelerations by central differences of qd on the whole grid (qd = 0 past n_valid),
+  // one-sided at both ends of it, as pipeline.planner.envelope.central_acceleration.
+  const double dt = d.dt_s;
+  for (int j = 0; j < kJoints; ++j) {
+    const double* vj = b.qd.data() + j * T;
+    double* aj = b.qdd.data() + j * T;
+    auto v_at = [&](std::int64_t t) { return t < nv ? vj[t] : 0.0; };
+    aj[0] = (v_at(1) - v_at(0)) / dt;
+    const std::int64_t inner_end = std::min(nv, T - 1);
+    for (std::int64_t t = 1; t < inner_end; ++t) aj[t] = (v_at(t + 1) - vj[t - 1]) / (2.0 * dt);
+    if (nv == T) aj[T - 1] = (vj[T - 1] - vj[T - 2]) / dt;
+    const double amax = p.qdd_max[j];
+    for (std::int64_t t = 0; t < nv; ++t) {
+      if (!(std::fabs(aj[t]) <= amax)) fail_at(t, j, kAccelerationOver);
+    }
+  }
+  if (times) times->acceleration += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+  // SEA torques by inverse dynamics of the worn arm at every planned sample.
+  const ArmDynamics worn = arm_dynamics(p.device, arm[0], arm[1]);
+  inverse_dynamics(worn, std::size_t(nv), std::size_t(T), b.q.data(), b.qd.data(), b.qdd.data(),
+                   b.tau.data());
+  for (int j = 0; j < kJoints; ++j) {
+    const double* tj = b.tau.data() + j * T;
+    const double tmax = p.torque_max[j];
+    for (std::int64_t t = 0; t < nv; ++t) {
+      if (!(std::fabs(tj[t]) <= tmax)) fail_at(t, j, kTorqueOver);
+    }
+  }
+  if (times) times->torque += elapsed_us(t0);
+  t0 = std::chrono::steady_clock::now();
+
+  const std::int64_t reasons = checks | sample_bits;
+  std::int64_t status = 0;
+  if (reasons != 0) {
+    std::int64_t joint, sample;
+    if (where < T * kJoints) {
+      joint = where % kJoints;
+      sample = where / kJoints + 1;
+    } else if (box_joint < 0) {
+      joint = kNoJoint;
+      sample = 0;
+    } else {
+      joint = box_joint;
+      sample = 1;
+    }
+    status = reasons | (joint << kJointShift) | (sample << kSampleShift);
+  }
+  if (status != 0) {
+    refuse(status);
+  } else {
+    for (int j = 0; j < kJoints; ++j) {
+      const double* qj = b.q.data() + j * T;
+      const double* vj = b.qd.data() + j * T;
+      for (std::int64_t t = 0; t < nv; ++t) {
+        q_out[t * kJoints + j] = qj[t];
+        qd_out[t * kJoints + j] = vj[t];
+      }
+      for (std::int64_t t = nv; t < T; ++t) {
+        q_out[t * kJoints + j] = qj[nv - 1];
+        qd_out[t * kJoints + j] = 0.0;
+      }
+    }
+    *n_valid_out = nv;
+    *status_out = 0;
+  }
+  if (times) times->outputs += elapsed_us(t0);
+  return Status::kOk;
+}
+
+StatusDetail Planner::decode_status(std::int64_t status) const {
+  StatusDetail out;
+  const std::int64_t reasons = status & kReasonMask;
+  std::int64_t known = 0;
+  if (impl_) {
+    for (const StatusCode& c : impl_->d.status_codes) {
+      known |= c.bit;
+      if (reasons & c.bit) out.reasons.push_back(c.name + ": " + c.meaning);
+    }
+  }
+  if (reasons & ~known) {
+    char buf[64];
+    std::snprintf(buf, sizeof buf, "unknown_status_bits_0x%llx",
+                  static_cast<unsigned long long>(reasons & ~known));
+    out.reasons.push_back(buf);
+  }
+  const std::int64_t joint = (status >> kJointShift) & 0xF;
+  const std::int64_t sample = status >> kSampleShift;
+  out.joint = joint < kJoints ? int(joint) : -1;
+  out.sample = sample > 0 ? sample - 1 : -1;
+  return out;
+}
+
+std::string Planner::describe_status(std::int64_t status) const {
+  const StatusDetail d = decode_status(status);
+  std::string line;
+  for (std::size_t k = 0; k < d.reasons.size(); ++k) line += (k ? "; " : "") + d.reasons[k];
+  std::string where;
+  if (d.joint >= 0 && impl_) where += "joint " + impl_->d.joints[std::size_t(d.joint)];
+  if (d.sample >= 0) where += std::string(where.empty() ? "" : ", ") + "sample " +
+                              std::to_string(d.sample);
+  return where.empty() ? line : line + " (" + where + ")";
+}
+
+namespace {
+const std::vector<std::string> kEmpty;
+const std::string kEmptyString;
+}  // namespace
+
+const std::vector<std::string>& Planner::subtasks() const {
+  return impl_ ? impl_->d.subtasks : kEmpty;
+}
+const std::vector<std::string>& Planner::joints() const { return impl_ ? impl_->d.joints : kEmpty; }
+double Planner::dt_s() const { return impl_ ? impl_->d.dt_s : 0.0; }
+std::int64_t Planner::t_max() const { return impl_ ? impl_->T : 0; }
+const std::string& Planner::schema_version() const {
+  return impl_ ? impl_->d.schema_version : kEmptyString;
+}
+
+std::int64_t Planner::subtask_index(const std::string& name) const {
+  if (!impl_) return -1;
+  const auto& s = impl_->d.subtasks;
+  auto it = std::find(s.begin(), s.end(), name);
+  return it == s.end() ? -1 : std::int64_t(it - s.begin());
+}
+
+bool Planner::example_request(Request* out) const {
+  if (!impl_ || impl_->d.example_request_json.empty()) return false;
+  try {
+    const auto e = nlohmann::json::parse(impl_->d.example_request_json);
+    Request r;
+    r.subtask_index = e.at("subtask_index").get<std::int64_t>();
+    const auto ctx = e.at("context").get<std::vector<double>>();
+    const auto arm = e.at("arm_lengths").get<std::vector<double>>();
+    const auto q0 = e.at("q_start").get<std::vector<double>>();
+    const auto qd0 = e.at("qd_start").get<std::vector<double>>();
+    if (ctx.size() != kContext || arm.size() != 2 || q0.size() != kJoints ||
+        qd0.size() != kJoints) {
+      return false;
+    }
+    std::copy(ctx.begin(), ctx.end(), r.context.begin());
+    std::copy(arm.begin(), arm.end(), r.arm_lengths.begin());
+    std::copy(q0.begin(), q0.end(), r.q_start.begin());
+    std::copy(qd0.begin(), qd0.end(), r.qd_start.begin());
+    *out = r;
+    return true;
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+std::string sha256_file(const std::string& path, std::string* error) {
+  std::string bytes;
+  if (!read_file(path, &bytes, error)) return "";
+  return sha256_hex(bytes);
+}
+
+std::string sha256_hex_of(const std::string& bytes) { return sha256_hex(bytes); }
+
+Status verify_description(const std::string& dir, std::string* error) {
+  Description d;
+  LoadFailure failure = LoadFailure::kNone;
+  try {
+    if (!load_description(dir, &d, error, &failure)) return Status::kIntegrity;
+  } catch (const std::exception& ex) {
+    if (error) *error = ex.what();
+    return Status::kRuntimeError;
+  }
+  return Status::kOk;
+}
+
+}  // namespace exo

@@ -1,0 +1,60 @@
+// DMP rollout by the exact recurrence of the integrator the pipeline uses.
+//
+// pipeline.core.dmp.linear_rollout_maps integrates the transformation system
+//   q'' = -alpha_q beta_q q - alpha_q q' + u(s),  u = alpha_q beta_q g + k sum_i phi_i(x(s)) w_i
+// (s = t / tau; the zero-start term and the settle tail as there) with RK4 at `substeps` steps
+// per controller sample. RK4 on a linear system is itself linear: one sample step is
+//   y[k] = Phi y[k-1] + sum_c Gamma[k][c] coeff_c,      y = (q, q')
+// with Phi the 2x2 step of the spring-damper and Gamma[k][c] the response over that step to a
+// unit coefficient c, which is nonzero only for the kernels active near s_k. The runtime builds
+// Phi and Gamma at load from the description's kernels and constants (exactly the RK4 stages the
+// pipeline evaluates), and a plan costs a few multiply-adds per sample instead of a dense map.
+//
+// Split as the range guard needs it: the base (responses to q_start, the goal and the start
+// velocity; dense tables, the same for every weight) and the forcing term (the kernels, by the
+// recurrence). The plan is base + lambda * forcing, lambda per joint (the range guard).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+namespace exo {
+
+struct JointRollout {
+  std::int64_t n_valid = 0;
+  int n_kernels = 0;
+  // Base responses for k < n_valid: rows A, B, E (positions), dA, dB, dE (velocities per unit
+  // s), each n_valid long, row-major (6, n_valid).
+  const double* base = nullptr;
+  double phi[4] = {1, 0, 0, 1};  // Phi of one sample step, row-major (q, q') <- (q, q')
+  // Step k = 1..n_valid-1: kernels [first[k], first[k] + count[k]) with nonzero input, their
+  // (q, q') gains at gain[offset[k] + 2 i .. + 1]; the zero-start term's gain fade[2 k ..].
+  std::vector<std::int32_t> first, count;
+  std::vector<std::int64_t> offset;
+  std::vector<double> gain, fade;
+  std::vector<double> phi_start;  // kernels at s = 0 (x = 1): f(1) = phi_start . k w
+};
+
+struct RolloutTables {
+  std::int64_t n_subtasks = 0;
+  std::vector<std::vector<double>> base_storage;  // shared between joints with equal constants
+  std::vector<JointRollout> joints;               // (subtask, joint), row-major
+  double max_active_kernels = 0;  // widest step (diagnostics)
+  const JointRollout& at(std::int64_t subtask, int joint) const {
+    return joints[std::size_t(subtask * 5 + joint)];
+  }
+};
+
+struct Description;
+
+// The tables of every (subtask, joint) of `d`.
+RolloutTables build_rollout_tables(const Description& d);
+
+// Joint `joint`'s base (positions, velocities per unit s) and forcing parts of one plan,
+// each n_valid long: base = q0 A + g B + v0 E, forcing by the recurrence from k w.
+// `kw` holds n_kernels coefficients k * w_i.
+void rollout_joint(const JointRollout& t, double q0, double goal, double v0, const double* kw,
+                   double* base_q, double* base_v, double* force_q, double* force_v);
+
+}  // namespace exo
