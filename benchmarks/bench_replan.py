@@ -1,6 +1,6 @@
 """Replanning from a moving state: the zero start acceleration against eq. 1 as printed, same run.
 
-On the real data (`dvc repro`) and the artifact's envelope (``data/planner/manifest.json``), the
+On the real data (`dvc repro`) and the export's envelope (`stage.envelope_from_training`), the
 evaluation requests of every task are chained from rest for the GCA arms (as `export` checks
 parity); `N_REPLANS` accepted plans are drawn, and each is replanned from the state (q[k], qd[k])
 at a random sample k, with the same context and arm, by both planners behind the same envelope:
@@ -30,25 +30,28 @@ SEED = 7
 
 
 def _setup() -> dict[str, Any]:
-    from benchmarks.bench_parity import envelope_from_manifest
     from pipeline.cli import load_all_params
     from pipeline.core.tasks import TASKS
     from pipeline.export import freeze, stage
-    from pipeline.planner import artifact
     from pipeline.planner.envelope import SafePlanner, rest_postures
+    from pipeline.planner.executability import body_from_params
     from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
 
     params = load_all_params(ROOT / "params.yaml")
     paths = params.paths.under(ROOT)
     inputs = stage.load_inputs(paths)
-    env = envelope_from_manifest(artifact.read_manifest(paths["planner"]))
     safes = {}
+    env = None
     for name, zero in (("zero_start", True), ("eq1", False)):
         variant = copy.copy(params)  # the one setting changed, every other as params.yaml
         variant.planner = params.planner.model_copy(update={"zero_start_acceleration": zero})
         planner = planner_from_params(inputs["basis"], inputs["networks"], inputs["scene"],
                                       variant).eval()
-        safes[name] = SafePlanner(planner, env, 1.0 / planner.rate_hz).eval()
+        if env is None:  # the export's envelope, from the default planner's trained states
+            env = stage.envelope_from_training(params, planner, inputs,
+                                               rest_posture_from_params(params, inputs["demos"]))
+        safes[name] = SafePlanner(planner, env, 1.0 / planner.rate_hz,
+                                  body_from_params(params)).eval()
     subtasks = list(safes["zero_start"].planner.subtasks)
     gca = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     rest = rest_postures(rest_posture_from_params(params, inputs["demos"]), gca)

@@ -63,8 +63,25 @@ const std::vector<Spec>& specs() {
   return kSpecs;
 }
 
+// Messages may quote bytes of a corrupted file: anything but printable ASCII as \xNN, so a
+// message is always safe to print or log.
+std::string printable(const std::string& text) {
+  static const char* kHex = "0123456789abcdef";
+  std::string out;
+  for (unsigned char c : text) {
+    if (c >= 0x20 && c < 0x7f) {
+      out += char(c);
+    } else {
+      out += "\\x";
+      out += kHex[c >> 4];
+      out += kHex[c & 15];
+    }
+  }
+  return out;
+}
+
 bool fail(std::string* error, const std::string& what) {
-  if (error) *error = what;
+  if (error) *error = printable(what);
   return false;
 }
 

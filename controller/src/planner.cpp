@@ -295,6 +295,15 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     double* fq = b.force_q.data() + j * T;
     double* fv = b.force_v.data() + j * T;
     rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv, fq, fv);
+  }
+  const JointRollout* tables[5];
+  for (int j = 0; j < kJoints; ++j) tables[j] = &p.rollout.at(s, j);
+  integrate_forcing(tables, nv, T, b.force_q.data(), b.force_v.data());
+  for (int j = 0; j < kJoints; ++j) {
+    const double* bq = b.base_q.data() + j * T;
+    const double* bv = b.base_v.data() + j * T;
+    const double* fq = b.force_q.data() + j * T;
+    const double* fv = b.force_v.data() + j * T;
     double lambda = 1.0;
     if (d.range_guard) {
       const double lo = d.f("limits")[2 * j], hi = d.f("limits")[2 * j + 1];
@@ -342,11 +351,11 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   for (int j = 0; j < kJoints; ++j) {
     const double* vj = b.qd.data() + j * T;
     double* aj = b.qdd.data() + j * T;
-    auto v_at = [&](std::int64_t t) { return t < nv ? vj[t] : 0.0; };
-    aj[0] = (v_at(1) - v_at(0)) / dt;
-    const std::int64_t inner_end = std::min(nv, T - 1);
-    for (std::int64_t t = 1; t < inner_end; ++t) aj[t] = (v_at(t + 1) - vj[t - 1]) / (2.0 * dt);
-    if (nv == T) aj[T - 1] = (vj[T - 1] - vj[T - 2]) / dt;
+    aj[0] = (vj[1] - vj[0]) / dt;
+    for (std::int64_t t = 1; t + 1 < nv; ++t) aj[t] = (vj[t + 1] - vj[t - 1]) / (2.0 * dt);
+    // The last planned sample: central with qd = 0 after it, one-sided at the grid's end.
+    if (nv < T) aj[nv - 1] = (0.0 - vj[nv - 2]) / (2.0 * dt);
+    else aj[T - 1] = (vj[T - 1] - vj[T - 2]) / dt;
     const double amax = p.qdd_max[j];
     for (std::int64_t t = 0; t < nv; ++t) {
       if (!(std::fabs(aj[t]) <= amax)) fail_at(t, j, kAccelerationOver);

@@ -218,15 +218,28 @@ void rollout_joint(const JointRollout& t, double q0, double goal, double v0, con
     force_q[k] = dq;
     force_v[k] = dv;
   }
-  const double p00 = t.phi[0], p01 = t.phi[1], p10 = t.phi[2], p11 = t.phi[3];
-  double yq = 0.0, yv = 0.0;
-  for (std::int64_t k = 1; k < nv; ++k) {
-    const double nq = p00 * yq + p01 * yv + force_q[k];
-    const double nvv = p10 * yq + p11 * yv + force_v[k];
-    yq = nq;
-    yv = nvv;
-    force_q[k] = yq;
-    force_v[k] = yv;
+}
+
+void integrate_forcing(const JointRollout* const joints[5], std::int64_t n_valid,
+                       std::int64_t stride, double* force_q, double* force_v) {
+  double p00[5], p01[5], p10[5], p11[5], yq[5] = {0, 0, 0, 0, 0}, yv[5] = {0, 0, 0, 0, 0};
+  for (int j = 0; j < 5; ++j) {
+    p00[j] = joints[j]->phi[0];
+    p01[j] = joints[j]->phi[1];
+    p10[j] = joints[j]->phi[2];
+    p11[j] = joints[j]->phi[3];
+  }
+  for (std::int64_t k = 1; k < n_valid; ++k) {
+    for (int j = 0; j < 5; ++j) {
+      double* fq = force_q + j * stride + k;
+      double* fv = force_v + j * stride + k;
+      const double nq = p00[j] * yq[j] + p01[j] * yv[j] + *fq;
+      const double nv = p10[j] * yq[j] + p11[j] * yv[j] + *fv;
+      yq[j] = nq;
+      yv[j] = nv;
+      *fq = nq;
+      *fv = nv;
+    }
   }
 }
 

@@ -51,10 +51,18 @@ struct Description;
 // The tables of every (subtask, joint) of `d`.
 RolloutTables build_rollout_tables(const Description& d);
 
-// Joint `joint`'s base (positions, velocities per unit s) and forcing parts of one plan,
-// each n_valid long: base = q0 A + g B + v0 E, forcing by the recurrence from k w.
-// `kw` holds n_kernels coefficients k * w_i.
+// Joint `t`'s base (positions, velocities per unit s) and the forcing term's per-step inputs,
+// each n_valid long: base = q0 A + g B + v0 E; force_q/force_v[k] = the forcing's increment
+// over step k (`kw` holds n_kernels coefficients k * w_i). `integrate_forcing` then turns the
+// increments into the forcing term itself.
 void rollout_joint(const JointRollout& t, double q0, double goal, double v0, const double* kw,
                    double* base_q, double* base_v, double* force_q, double* force_v);
+
+// y[k] = Phi y[k-1] + increment[k] for the five joints of one subtask at once, in place: the
+// recurrence is a chain of dependent multiply-adds, so running the joints side by side keeps
+// the FPU busy where one joint alone would wait on each step. force_q/force_v point at joint
+// j's arrays at + j * stride.
+void integrate_forcing(const JointRollout* const joints[5], std::int64_t n_valid,
+                       std::int64_t stride, double* force_q, double* force_v);
 
 }  // namespace exo

@@ -1,11 +1,11 @@
-"""Stage `export`: the runtime planner behind its safety envelope, as a description, in `data/planner/`.
+"""Stage `export`: the planner behind its safety envelope, as a description, in `data/planner/`.
 
 Reads ``data/fit/`` (basis, demonstrated starts), ``data/models/networks.pt``,
 ``<paths.recordings>/scene/`` (scene, training/evaluation positions, GCA subjects),
 ``params.yaml`` and, if present, ``reports/evaluation.json``. Writes, whole or not at all, and
 only once the parity check has passed (built in a temporary sibling, `pipeline.core.atomic`):
 
-- ``data/planner/planner.safetensors``  every array of the description (`pipeline.planner.description`)
+- ``data/planner/planner.safetensors`` every array of the description (planner.description)
 - ``data/planner/manifest.json``     what the artifact is (schema, dims, grid, settings, arrays,
                                      status codes, provenance) and the arrays file's SHA-256
 - ``data/planner/SHA256SUMS``        ``sha256sum -c --strict`` list of both files
@@ -40,7 +40,6 @@ from pipeline.export.params import SECTIONS
 from pipeline.planner import artifact, description
 from pipeline.planner.envelope import (
     CONTEXT_WIDTH,
-    STATUS,
     Envelope,
     SafePlanner,
     build_envelope,

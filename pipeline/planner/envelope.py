@@ -368,7 +368,8 @@ class SafePlanner(nn.Module):
         # None = the library's assumed exoskeleton and de Leva's table.
         self.exo = DEFAULT_EXO if body is None else body.exo
         self.arm = DE_LEVA_MALE if body is None else body.arm
-        self.device_arrays = device_model_arrays(self.exo, self.arm, body_mass_kg=envelope.body_mass_kg)
+        self.device_arrays = device_model_arrays(self.exo, self.arm,
+                                                 body_mass_kg=envelope.body_mass_kg)
         self.planner = planner
         self.flags_reach = callable(getattr(planner, "plan_with_status", None))
         self.n_subtasks = envelope.n_subtasks
@@ -432,8 +433,8 @@ class SafePlanner(nn.Module):
         nv = n_valid[None, :, None]
         planned = steps < nv  # the plan's own samples
         qdd = central_acceleration(qd, self.dt_s)
-        params = link_components_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2], self.body_mass_kg,
-                                       exo=self.exo, arm=self.arm)
+        params = link_components_torch(arm_lengths[:, 0:1], arm_lengths[:, 1:2],
+                                       self.body_mass_kg, exo=self.exo, arm=self.arm)
         tau = inverse_dynamics_torch(q, qd, qdd, params, joint_axis=0)  # (5, B, T)
 
         # Per-sample failures (5, B, T), written as "not inside" so that NaN fails every check.

@@ -86,7 +86,8 @@ def library() -> ctypes.CDLL:
         return _LIB
     path = os.environ.get(LIB_ENV) or str(build_library())
     lib = ctypes.CDLL(path)
-    i64, f64p, i64p = ctypes.c_int64, ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int64)
+    i64 = ctypes.c_int64
+    f64p, i64p = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int64)
     vp = ctypes.c_void_p
     lib.exo_planner_abi_version.restype = ctypes.c_int
     lib.exo_planner_open.argtypes = [ctypes.c_char_p, ctypes.POINTER(vp), ctypes.c_char_p,

@@ -48,17 +48,17 @@ def export_small_artifact(root: Path, edit=None) -> Path:
     return root / "data" / "planner"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def build_dir() -> Path:
     return build_controller()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def binary(build_dir: Path) -> Path:
     return build_dir / "exo_plan"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def package(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small description exported by the real stage (manifest, arrays, SHA256SUMS)."""
     return export_small_artifact(tmp_path_factory.mktemp("artifact"))
