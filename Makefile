@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | sha256sum | cut -c1-12)
 export DVC_NO_ANALYTICS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: setup repro test test-fast bench look lint format clean-venv worlds
+.PHONY: setup native-deps repro test test-fast bench look lint format clean-venv worlds
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,9 +18,25 @@ $(STAMP): pyproject.toml
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)
 
-setup: $(STAMP)
+# The planner runtime (controller/, built by export and the tests) needs cmake, a C++17
+# compiler and the header-only nlohmann/json; as root on Debian they are installed here.
+NATIVE_DEPS := $(shell command -v cmake >/dev/null && command -v g++ >/dev/null && \
+	test -f /usr/include/nlohmann/json.hpp && echo ok)
 
+native-deps:
+ifneq ($(NATIVE_DEPS),ok)
+	@if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  apt-get update -qq && apt-get install -y -qq cmake g++ nlohmann-json3-dev >/dev/null; \
+	else \
+	  echo "make: the planner runtime needs cmake, g++ and nlohmann-json3-dev (Debian)"; exit 1; \
+	fi
+endif
+
+setup: $(STAMP) native-deps
+
+# Refuses first while data/sim/ holds files simulate did not write: dvc repro would delete them.
 repro: setup
+	$(PY) -m pipeline check-recordings --sim-only
 	PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(VENV)/bin/dvc repro
 
 test: setup

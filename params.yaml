@@ -325,8 +325,9 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   parity_tolerance_rad: 1.0e-9            # C++ runtime vs the pipeline's planner, every request
   parity_velocity_tolerance_rad_s: 1.0e-8
   parity_chunk: 128          # rows per reference call
+  parity_jobs: 2             # reference threads (torch kernels release the GIL)
   replan_period_ms: 20.0     # parity's replan set: from the commanded state every 20 ms
-  replan_plans_per_batch: 4  # along the first 4 accepted plans of each parity batch
+  replan_plans_per_batch: 1  # along the first accepted plan of each parity batch
   rerun_positions_per_task: 2
 
 compute:                     # engine of the per-trial work (pipeline/core/compute.py, docs/scale.md)

@@ -15,7 +15,10 @@
 //
 // Parity with torch: the same candidates in the same order, the same lexicographic pick (ties
 // within 1e-12, the first minimum, NaN as torch's amin/argmin treat it), the same clamps and the
-// same order of operations; see kinematics.h for what remains (libm vs SLEEF, ~1e-16).
+// same order of operations; what remains is torch's elementary functions against libm's (an
+// ulp here and there, see kinematics.h). The search leaves out the scores that cannot change
+// its pick, by bounds with wide margins: its result is that of the plain transcription bit for
+// bit (swivel_search's `plain`, which the tests compare it with).
 #pragma once
 
 #include <cstddef>
@@ -46,9 +49,10 @@ struct AdaptationModel {
   int loops = 2;
   int swivel_grid = 180, swivel_levels = 3, swivel_points = 21;
   double reach_tolerance_m = 0.010;
-  // Optional: cos and sin of the sweep's uniform swivel angles (swivel_table_doubles(grid)),
-  // filled once by fill_swivel_table(swivel_grid, ...); null: computed in every call. The same
-  // numbers either way (one sin/cos pair fewer per uniform candidate, ~15% of a request).
+  // Optional: the sweep's uniform swivel angles with their cos and sin
+  // (swivel_table_doubles(grid)), filled once by fill_swivel_table(swivel_grid, ...); null:
+  // computed in every call. The same numbers either way (a cos and a sin fewer per uniform
+  // candidate and loop).
   const double* swivel_table = nullptr;
 };
 
@@ -59,7 +63,7 @@ void fill_swivel_table(int grid, double* table);
 // arrays cannot be checked here: that is the loader's part.
 const char* check_adaptation_model(const AdaptationModel& m);
 
-// Doubles of scratch one adapt_request (or swivel_search) call needs.
+// Doubles of scratch one adapt_request call needs (a few tens of kB with the defaults).
 std::size_t adaptation_scratch_doubles(const AdaptationModel& m);
 
 // What adapt_request also knows about the row, for diagnosis.
@@ -72,7 +76,9 @@ struct AdaptationInfo {
 // One request: goals (5) [rad], weights (5 x (n_out - 1), row-major) and the 'reachable' flag,
 // as Planner.adapted_status (mode swivel) returns them for that row; `info` may be null.
 // Preconditions: check_adaptation_model(m) == nullptr, 0 <= subtask < m.n_subtasks, `scratch`
-// holds adaptation_scratch_doubles(m) doubles. Thread-safe; no allocation.
+// holds adaptation_scratch_doubles(m) doubles, the context finite and the arm lengths finite and
+// > 0 (the runtime's request checks; the bounds of the search assume finite postures).
+// Thread-safe; no allocation.
 void adapt_request(const AdaptationModel& m, int subtask, const double context[6],
                    const double arm_lengths[2], double goals[5], double* weights,
                    bool* reachable, double* scratch, AdaptationInfo* info = nullptr);

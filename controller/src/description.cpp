@@ -43,6 +43,7 @@ const std::vector<Spec>& specs() {
       {"palm_axis", false, {"S"}}, {"goal_mode", false, {"S", "J"}},
       {"amplitude", false, {"S", "J"}}, {"tau", false, {"S"}}, {"n_valid", true, {"S"}},
       {"limits", false, {"J", "2"}}, {"rest_q", false, {"J"}},
+      {"velocity_limits", false, {"J"}},
       {"basis_centres", false, {"S", "J", "N"}}, {"basis_widths", false, {"S", "J", "N"}},
       {"basis_n_kernels", true, {"S", "J"}}, {"dmp_constants", false, {"S", "J", "3"}},
       {"context_low", false, {"S", "C"}}, {"context_high", false, {"S", "C"}},
@@ -316,7 +317,8 @@ bool check_arrays(const json& declared, Description* d, std::string* e) {
   for (auto& kv : d->arrays) {
     if (kv.second.is_int) continue;
     const bool may_be_inf = kv.first == "qd_max" || kv.first == "qdd_max" ||
-                            kv.first == "torque_max" || kv.first == "limits";
+                            kv.first == "torque_max" || kv.first == "limits" ||
+                            kv.first == "velocity_limits";
     for (double v : kv.second.f64) {
       if (std::isnan(v) || (!may_be_inf && std::isinf(v))) {
         return fail(e, std::string(kArrays) + ": array '" + kv.first + "' holds NaN or inf");

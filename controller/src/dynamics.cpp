@@ -6,8 +6,9 @@
 // over samples innermost and free of branches and calls, so gcc vectorises the whole pass
 // (sin/cos included) 2 lanes wide on the x86-64 baseline and 4 wide on x86-64-v3. The chain's
 // structural zeros are types, not values (`Zero` below), so the compiler drops every term
-// pipeline.core.dynamics skips, with the Python code's operation order for the rest. Built with
-// -ffp-contract=off, no FMA is formed, so both clones round identically.
+// pipeline.core.dynamics skips, with the Python code's operation order for the rest, so the
+// torques equal the reference's bit for bit wherever the two sin/cos agree. It must be built with
+// -ffp-contract=off: then no FMA is formed, and both clones round identically.
 #include "dynamics.h"
 
 #include <cmath>
@@ -24,7 +25,7 @@
 #define EXO_DYNAMICS_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
 #endif
 
-// Everything the hot functions call is inlined into each clone; a call left out of line would be
+// Everything the hot loops call is inlined into each clone: a call left out of line would be
 // compiled for the baseline only (and would block vectorisation).
 #define EXO_INLINE inline __attribute__((always_inline))
 
@@ -278,9 +279,11 @@ EXO_INLINE auto apply(const Link<S>& l, const V& v) {
 // is exact), fdlibm's minimax kernels __kernel_sin / __kernel_cos on |r| <= pi/4, and the
 // quadrant k mod 4 applied by bit operations. k comes from the bits of x * 2/pi + 1.5 * 2^52
 // (round to nearest), never from a float-to-int conversion, which would be undefined for large
-// |x| and does not vectorise on x86-64 before AVX-512. Measured against mpmath: < 1.5 ulp for
-// |x| < 1e3 (including the doubles nearest to multiples of pi/2), < 2 ulp up to 8e5.
-// For |k| >= 2^19 (|x| > ~8.2e5, inf, NaN) the block is redone by glibc's sin/cos.
+// |x| and does not vectorise on x86-64 before AVX-512. Largest errors measured against extended
+// precision (10^6 random x per range, and the doubles nearest to k pi/2, |k| <= 640): 0.78 ulp
+// for |x| < pi/4, 1.54 ulp for |x| < 1e3, 2.3 ulp for |x| < 8.2e5. Beyond (|k| >= 2^19), inf and
+// NaN: the block is redone by glibc's sin/cos. sin(-0) gives +0 (fdlibm branches for that; the
+// torques do not depend on the sign of a zero sine).
 //
 // The constants are fdlibm's (e_rem_pio2.c, k_sin.c, k_cos.c):
 //   Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.
@@ -336,9 +339,10 @@ EXO_INLINE std::uint64_t sin_cos_fast(double x, double& sin_x, double& cos_x) {
   const double z = r * r;
   const double zz = z * z;
   const double v = z * r;
-  const double rs = kS2 + z * (kS3 + z * kS4) + z * zz * (kS5 + z * kS6);
-  const double sin_r = r + v * (kS1 + z * rs);
-  const double rc = z * (kC1 + z * (kC2 + z * kC3)) + zz * zz * (kC4 + z * (kC5 + z * kC6));
+  const double z4 = zz * zz;
+  const double ps = (kS1 + z * kS2) + zz * (kS3 + z * kS4) + z4 * (kS5 + z * kS6);
+  const double sin_r = r + v * ps;
+  const double rc = z * ((kC1 + z * kC2) + zz * kC3) + z4 * ((kC4 + z * kC5) + zz * kC6);
   const double hz = 0.5 * z;
   const double w1 = 1.0 - hz;
   const double cos_r = w1 + (((1.0 - w1) - hz) + z * rc);  // w1's rounding error restored
@@ -380,7 +384,7 @@ EXO_INLINE void sin_cos_block(std::size_t n, const double* x, double* s, double*
 
 // -------------------------------------------------------------------- recursive Newton-Euler
 
-// Samples per block: the block's sin/cos and torques (15 rows) stay in L1 (15 KB).
+// Samples per block: the block's sin/cos (10 rows, 10 KB) stay in L1 until the RNEA reads them.
 constexpr std::size_t kBlock = 128;
 
 template <int Axis, int Sign>
@@ -429,24 +433,37 @@ EXO_INLINE auto forward(const W& w, const DW& dw, const A& acc, const P& p, doub
   return forward_of(w_new, dw_new, acc_new, f, n);
 }
 
-template <class J>
-struct Backward {
-  template <class F, class N, class FC, class NC, class P>
-  EXO_INLINE static auto step(const F& f_link, const N& n_link, const FC& f_child,
-                              const NC& n_child, const P& p, double c, double s, double& tau) {
-    const double ss = J::sign > 0 ? s : -s;
-    const auto f = add(f_link, f_child);
-    const auto n = add(n_link, n_child);
-    const auto n_axis = component<J::axis>(n);
-    tau = value(J::sign > 0 ? n_axis : neg(n_axis));
-    const auto f_parent = rotate<J::axis, false>(c, ss, f);  // into the parent frame
-    const auto n_parent = add(rotate<J::axis, false>(c, ss, n), cross(p, f_parent));
-    return vec(f_parent, n_parent, Zero{});
-  }
+template <class F, class N>
+struct Wrench {
+  // What the parent exerts through the joint on the link and everything beyond it, in the
+  // parent's frame: force f, and moment n about the parent's origin.
+  F f;
+  N n;
 };
 
-// The whole RNEA for samples [0, m) of a block: cos/sin rows cs/sn, velocities and
-// accelerations at qd[j] / qdd[j], torques into out.
+template <class F, class N>
+EXO_INLINE Wrench<F, N> wrench_of(F f, N n) {
+  return {f, n};
+}
+
+// One step of inverse_dynamics_torch's backward loop: link l's own force and moment plus its
+// child's, joint J's torque out, the sum carried into the parent frame (joint origin p).
+template <class J, class F, class N, class C, class P>
+EXO_INLINE auto backward(const F& f_link, const N& n_link, const C& child, const P& p, double c,
+                         double s, double& tau) {
+  const double ss = J::sign > 0 ? s : -s;
+  const auto f = add(f_link, child.f);
+  const auto n = add(n_link, child.n);
+  const auto n_axis = component<J::axis>(n);
+  tau = value(J::sign > 0 ? n_axis : neg(n_axis));
+  const auto f_parent = rotate<J::axis, false>(c, ss, f);
+  const auto n_parent = add(rotate<J::axis, false>(c, ss, n), cross(p, f_parent));
+  return wrench_of(f_parent, n_parent);
+}
+
+// The whole RNEA for samples [0, m) of a block: cos/sin rows cs/sn, velocities, accelerations
+// and torques of joint j at qd, qdd, tau + j * stride. __restrict: tau overlaps no input, which
+// leaves gcc only the tau rows against each other to check at run time (10 pairs, its limit).
 template <Shape S0, Shape S1, Shape S2, Shape S3, Shape S4>
 EXO_INLINE void rnea_block(const ArmDynamics& arm, std::size_t m, const double (*cs)[kBlock],
                            const double (*sn)[kBlock], const double* __restrict qd,
@@ -480,15 +497,12 @@ EXO_INLINE void rnea_block(const ArmDynamics& arm, std::size_t m, const double (
                                 l3);
     const auto s4 = forward<J4>(s3.w, s3.dw, s3.acc, p4, cs[4][t], sn[4][t], qd4[t], qdd4[t],
                                 l4);
-    const auto b4 = Backward<J4>::step(s4.f, s4.n, zero3, zero3, p4, cs[4][t], sn[4][t],
-                                       tau4[t]);
-    const auto b3 = Backward<J3>::step(s3.f, s3.n, b4.x, b4.y, p3, cs[3][t], sn[3][t],
-                                       tau3[t]);
-    const auto b2 = Backward<J2>::step(s2.f, s2.n, b3.x, b3.y, p012, cs[2][t], sn[2][t],
-                                       tau2[t]);
-    const auto b1 = Backward<J1>::step(s1.f, s1.n, b2.x, b2.y, p012, cs[1][t], sn[1][t],
-                                       tau1[t]);
-    Backward<J0>::step(s0.f, s0.n, b1.x, b1.y, p012, cs[0][t], sn[0][t], tau0[t]);
+    const auto b4 = backward<J4>(s4.f, s4.n, wrench_of(zero3, zero3), p4, cs[4][t], sn[4][t],
+                                 tau4[t]);
+    const auto b3 = backward<J3>(s3.f, s3.n, b4, p3, cs[3][t], sn[3][t], tau3[t]);
+    const auto b2 = backward<J2>(s2.f, s2.n, b3, p012, cs[2][t], sn[2][t], tau2[t]);
+    const auto b1 = backward<J1>(s1.f, s1.n, b2, p012, cs[1][t], sn[1][t], tau1[t]);
+    backward<J0>(s0.f, s0.n, b1, p012, cs[0][t], sn[0][t], tau0[t]);  // its wrench: unused
   }
 }
 

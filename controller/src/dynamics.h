@@ -6,7 +6,8 @@
 // origins 0, 0, 0, (0, 0, -d3), (0, 0, -d5), de Leva human segments on upper_arm_link,
 // forearm_link and wrist_link plus one exoskeleton body per link, gravity entering as the base's
 // upward acceleration (0, 0, +g) (the base frame's z is up). The torques differ from the
-// reference only by the rounding of sin/cos (the reference uses torch's), ~1e-13 Nm.
+// reference only through the rounding of sin/cos (the reference uses torch's): by ~1e-14 Nm,
+// and not at all in the samples whose sines and cosines round alike.
 //
 // Units: metres, kilograms, seconds, radians; torques in Nm. Joint order everywhere: sAA, sFE,
 // sIE, eFE, wPS (pipeline.core.kinematics.JOINTS); link order the same (the moving link of each
@@ -55,12 +56,14 @@ ArmDynamics arm_dynamics(const DeviceModel& model, double upper_arm_m, double fo
 // samples, gravity included: tau = ID(q [rad], qd [rad/s], qdd [rad/s^2]).
 //
 // Joint-major arrays: joint j's n samples are contiguous and start at q + j * stride (likewise
-// qd, qdd and tau), so stride >= n. tau may be one of the inputs (same stride: computed in
-// place); otherwise it must not overlap them. Any finite input gives finite torques (unless
-// they overflow double, for speeds or accelerations of ~1e150 and more, which give inf or NaN);
-// a NaN or inf in a sample's inputs gives NaN or inf torques in that sample only.
-// Allocates nothing, throws nothing, keeps no state (thread-safe). Compiled for the x86-64
-// baseline and for x86-64-v3 (AVX2, FMA unused): both give bit-identical results.
+// qd, qdd and tau), stride >= n; tau must not overlap the inputs. Every finite input gives
+// finite torques (unless they overflow double, for speeds or accelerations of ~1e150 and more;
+// then inf or NaN); a NaN or inf input gives NaN or inf torques in its own sample only.
+// Allocates nothing (~10 KB of stack), throws nothing, keeps no state (thread-safe).
+// Multiversioned: an x86-64-v3 clone (AVX2, no FMA) and the x86-64 baseline, picked by the CPU
+// at load; both give bit-identical results (the library must be compiled with
+// -ffp-contract=off, or FMA contraction would change the v3 clone's rounding), except where an
+// angle is beyond |x| ~ 8e5, whose sin/cos glibc computes with its own CPU dispatch.
 void inverse_dynamics(const ArmDynamics& arm, std::size_t n, std::size_t stride, const double* q,
                       const double* qd, const double* qdd, double* tau) noexcept;
 
@@ -76,9 +79,10 @@ enum class ZeroPattern : int { kNesm = 0, kPlanar = 1, kGeneral = 2 };
 ZeroPattern zero_pattern(const ArmDynamics& arm) noexcept;
 const char* zero_pattern_name(ZeroPattern p) noexcept;  // "nesm", "planar", "general"
 
-// sin and cos of x[0..n) as inverse_dynamics computes them (Cody-Waite reduction by pi/2 in
-// double-double, fdlibm's minimax kernels; < 1 ulp for |x| < 2^19, glibc beyond; NaN and inf
-// give NaN). sin_out and cos_out must not overlap x or each other.
+// sin and cos of x[0..n) as inverse_dynamics computes them: Cody-Waite reduction by pi/2 and
+// fdlibm's minimax kernels, branch-free and vectorised; < 2 ulp for |x| < 1e3 (1.54 the largest
+// measured; 2.3 up to |x| = 8.2e5), glibc's sin/cos beyond; NaN and inf give NaN; sin(-0) = +0.
+// sin_out and cos_out must not overlap x or each other.
 void sin_cos(std::size_t n, const double* x, double* sin_out, double* cos_out) noexcept;
 
 // Which code inverse_dynamics and sin_cos run on this CPU: "x86-64-v3" or "default" (the clone

@@ -134,13 +134,13 @@ void swivel_circle(const double wrist[3], double d3_in, double d5_in, SwivelCirc
   c->bent = std::sin(c->q4) > kStraightArmRad;
 }
 
-void swivel_shoulder(const SwivelCircle& c, double cg, double sg, double elbow[3],
-                     double q12[2]) {
+void swivel_elbow(const SwivelCircle& c, double cg, double sg, double elbow[3]) {
+  for (int k = 0; k < 3; ++k) elbow[k] = c.centre[k] + c.radius * (cg * c.u[k] + sg * c.v[k]);
+}
+
+void swivel_shoulder(const SwivelCircle& c, const double elbow[3], double q12[2]) {
   double e[3];
-  for (int k = 0; k < 3; ++k) {
-    elbow[k] = c.centre[k] + c.radius * (cg * c.u[k] + sg * c.v[k]);
-    e[k] = elbow[k] / c.d3;
-  }
+  for (int k = 0; k < 3; ++k) e[k] = elbow[k] / c.d3;
   q12[1] = -std::asin(clamp(e[0], -1.0, 1.0));
   q12[0] = std::atan2(e[1], -e[2]);
 }
@@ -164,7 +164,8 @@ double swivel_sie(const SwivelCircle& c, const double elbow[3], const double q12
 
 void swivel_posture(const SwivelCircle& c, double gamma, double q[3], double trig[4]) {
   double elbow[3], local[2];
-  swivel_shoulder(c, std::cos(gamma), std::sin(gamma), elbow, q);
+  swivel_elbow(c, std::cos(gamma), std::sin(gamma), elbow);
+  swivel_shoulder(c, elbow, q);
   q[2] = swivel_sie(c, elbow, q, trig, local);
 }
 

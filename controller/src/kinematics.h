@@ -5,10 +5,12 @@
 // operations, including its reductions: `.sum(-1)` over three numbers adds them in order, and
 // `.norm(dim=-1)` and `torch.cross` are single ATen kernels that the AVX2 build compiles with FMA
 // contraction, so they are written with std::fma exactly where torch's kernels fuse (measured
-// bit for bit on torch 2.13, AVX2 capability; tests/controller/test_native_adaptation.py holds
-// the whole search to the torch planner). What cannot be matched bit for bit is torch's sin,
-// cos, atan2, asin, acos and exp (SLEEF in the vectorised loops, libm in their tails): they
-// differ from libm by at most an ulp or so, which is the ~1e-16 rad the results differ by.
+// bit for bit on torch 2.13, AVX2 capability; a torch running its DEFAULT kernels would not
+// fuse). What cannot be matched bit for bit are torch's elementary functions: sin, cos, asin,
+// acos, exp and even sqrt go to MKL's VML in this wheel (its sqrt is not correctly rounded:
+// 1.2 % of inputs an ulp off), atan2 to SLEEF or libm; each differs from libm by an ulp at most,
+// which is the ~1e-16 rad the results differ by (except where the formulas amplify it, see
+// tests/controller/test_native_adaptation.py, STRAIGHT_ARM_TOL_RAD).
 #pragma once
 
 namespace exo {
@@ -67,12 +69,12 @@ void swivel_circle(const double wrist[3], double d3, double d5, SwivelCircle* ou
 // sAA, sFE, sIE [rad] at swivel `gamma` (eFE is circle.q4); `trig` receives cos q1, sin q1,
 // cos q2, sin q2 as the formula computed them (the hand-orientation score reuses them).
 void swivel_posture(const SwivelCircle& circle, double gamma, double q[3], double trig[4]);
-// swivel_posture in two steps, for a search that stops after the first where the shoulder
-// angles already rule a candidate out: the elbow and q1, q2 from cos and sin of gamma, then
-// q3 (and `trig`, and the forearm's components local_x, local_y in frame 2, of which
-// q3 = atan2(-local_y, local_x)).
-void swivel_shoulder(const SwivelCircle& circle, double cos_gamma, double sin_gamma,
-                     double elbow[3], double q12[2]);
+// swivel_posture in steps, for a search that bounds a candidate's scores before it computes
+// them: the elbow from cos and sin of gamma; q1, q2 from the elbow; then q3 (and `trig`, and
+// the forearm's components local_x, local_y in frame 2, of which q3 = atan2(-local_y, local_x)).
+void swivel_elbow(const SwivelCircle& circle, double cos_gamma, double sin_gamma,
+                  double elbow[3]);
+void swivel_shoulder(const SwivelCircle& circle, const double elbow[3], double q12[2]);
 double swivel_sie(const SwivelCircle& circle, const double elbow[3], const double q12[2],
                   double trig[4], double local[2]);
 

@@ -29,6 +29,61 @@ constexpr std::int64_t kNonFinite = 1, kUnknownSubtask = 2, kOutsideWorkspace = 
                        kNotAtRest = 512, kAccelerationOver = 1024, kTorqueOver = 2048,
                        kUnreachable = 4096;
 
+// The per-sample loops: baseline x86-64 code plus an x86-64-v3 clone glibc picks where the
+// CPU has AVX2 (-ffp-contract=off keeps both clones' arithmetic the same).
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__)
+#define EXO_HOT __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define EXO_HOT
+#endif
+
+// First t < n with x[t] outside [lo, hi] (NaN is outside), else n: a branch-free scan that
+// vectorises, and the scalar search only when something is outside.
+EXO_HOT std::int64_t first_outside(const double* __restrict x, std::int64_t n, double lo,
+                                   double hi) {
+  int bad = 0;
+  for (std::int64_t t = 0; t < n; ++t) bad |= !(x[t] >= lo && x[t] <= hi);
+  if (!bad) return n;
+  for (std::int64_t t = 0; t < n; ++t) {
+    if (!(x[t] >= lo && x[t] <= hi)) return t;
+  }
+  return n;
+}
+
+// The largest scale in [0, 1] of `part` that keeps `fixed + scale * part` inside [lo, hi] at
+// every sample (pipeline.planner.adaptation.range_scale). Only samples whose ratio room / f is
+// below 1 can set the clamped minimum, and room / f < 1 exactly where room < f (f > 0) or
+// room > f (f < 0), IEEE division being monotonic: so a vectorised scan finds whether any
+// sample binds, and the divisions run only then, with the same result.
+EXO_HOT double range_scale(const double* __restrict fixed, const double* __restrict part,
+                           std::int64_t n, double lo, double hi) {
+  int binds = 0;
+  for (std::int64_t t = 0; t < n; ++t) {
+    const double f = part[t];
+    const double room = (f > 0) ? hi - fixed[t] : lo - fixed[t];
+    binds |= (f > 0 && room < f) || (f < 0 && room > f);
+  }
+  if (!binds) return 1.0;
+  double least = 1.0;
+  for (std::int64_t t = 0; t < n; ++t) {
+    const double f = part[t];
+    const double room = (f > 0) ? hi - fixed[t] : lo - fixed[t];
+    if ((f > 0 && room < f) || (f < 0 && room > f)) least = std::min(least, room / f);
+  }
+  return std::max(least, 0.0);
+}
+
+// q = base + lambda forcing, qd = (base' + lambda forcing') / tau (as a multiply).
+EXO_HOT void combine(const double* __restrict bq, const double* __restrict bv,
+                     const double* __restrict fq, const double* __restrict fv, std::int64_t n,
+                     double lambda, double per_tau, double* __restrict q,
+                     double* __restrict qd) {
+  for (std::int64_t t = 0; t < n; ++t) {
+    q[t] = bq[t] + fq[t] * lambda;
+    qd[t] = (bv[t] + fv[t] * lambda) * per_tau;
+  }
+}
+
 double elapsed_us(std::chrono::steady_clock::time_point since) {
   return std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - since)
       .count();
@@ -48,7 +103,7 @@ struct Planner::Impl {
 struct Workspace::Buffers {
   std::vector<double> adaptation_scratch, weights, kw;
   // Joint-major (5, T): the plan's two parts, then q, qd, qdd, torque.
-  std::vector<double> base_q, base_v, force_q, force_v, q, qd, qdd, tau;
+  std::vector<double> base_q, base_v, eq1_q, eq1_v, force_q, force_v, q, qd, qdd, tau;
 };
 
 Workspace::Workspace(const Planner& planner) : buffers_(new Buffers), owner_(planner.impl()) {
@@ -58,7 +113,8 @@ Workspace::Workspace(const Planner& planner) : buffers_(new Buffers), owner_(pla
   buffers_->adaptation_scratch.assign(adaptation_scratch_doubles(p->adaptation), 0.0);
   buffers_->weights.assign(std::size_t(5 * (p->O - 1)), 0.0);
   buffers_->kw.assign(std::size_t(p->O), 0.0);
-  for (auto* v : {&buffers_->base_q, &buffers_->base_v, &buffers_->force_q, &buffers_->force_v,
+  for (auto* v : {&buffers_->base_q, &buffers_->base_v, &buffers_->eq1_q, &buffers_->eq1_v,
+                  &buffers_->force_q, &buffers_->force_v,
                   &buffers_->q, &buffers_->qd, &buffers_->qdd, &buffers_->tau}) {
     v->assign(n, 0.0);
   }
@@ -294,32 +350,46 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     double* bv = b.base_v.data() + j * T;
     double* fq = b.force_q.data() + j * T;
     double* fv = b.force_v.data() + j * T;
-    rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv, fq, fv);
+    rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv,
+                  b.eq1_q.data() + j * T, b.eq1_v.data() + j * T, fq, fv);
   }
   const JointRollout* tables[5];
   for (int j = 0; j < kJoints; ++j) tables[j] = &p.rollout.at(s, j);
   integrate_forcing(tables, nv, T, b.force_q.data(), b.force_v.data());
+  const double* limits = d.f("limits");
+  bool moving = false;
+  for (int j = 0; j < kJoints; ++j) moving |= qd0[j] != 0.0;
   for (int j = 0; j < kJoints; ++j) {
-    const double* bq = b.base_q.data() + j * T;
-    const double* bv = b.base_v.data() + j * T;
+    double* bq = b.base_q.data() + j * T;
+    double* bv = b.base_v.data() + j * T;
     const double* fq = b.force_q.data() + j * T;
     const double* fv = b.force_v.data() + j * T;
     double lambda = 1.0;
     if (d.range_guard) {
-      const double lo = d.f("limits")[2 * j], hi = d.f("limits")[2 * j + 1];
-      double least = std::numeric_limits<double>::infinity();
-      for (std::int64_t t = 0; t < nv; ++t) {
-        const double f = fq[t];
-        if (f != 0.0) least = std::min(least, ((f > 0) ? hi - bq[t] : lo - bq[t]) / f);
+      // The start-velocity guard first (Planner._start_guard): where the zero-start term
+      // carries a moving start past the range, scale it towards eq. 1 as printed.
+      double* eq = b.eq1_q.data() + j * T;
+      double* ev = b.eq1_v.data() + j * T;
+      double* diff = b.qdd.data() + j * T;  // free until the accelerations are computed
+      for (std::int64_t t = 0; t < nv; ++t) diff[t] = bq[t] - eq[t];
+      const double mu = range_scale(eq, diff, nv, limits[2 * j], limits[2 * j + 1]);
+      if (mu != 1.0) {
+        for (std::int64_t t = 0; t < nv; ++t) {
+          bq[t] = eq[t] + mu * (bq[t] - eq[t]);
+          bv[t] = ev[t] + mu * (bv[t] - ev[t]);
+        }
       }
-      lambda = std::min(std::max(least, 0.0), 1.0);
+      lambda = range_scale(bq, fq, nv, limits[2 * j], limits[2 * j + 1]);
+      // A replan (a moving start) keeps its velocities inside too (Planner._velocity_guard);
+      // plans from rest are kept inside by the time scale.
+      if (moving) {
+        const double vmax = d.f("velocity_limits")[j] * tau;
+        lambda = std::min(lambda, range_scale(bv, fv, nv, -vmax, vmax));
+      }
     }
     double* qj = b.q.data() + j * T;
     double* vj = b.qd.data() + j * T;
-    for (std::int64_t t = 0; t < nv; ++t) {
-      qj[t] = bq[t] + fq[t] * lambda;
-      vj[t] = (bv[t] + fv[t] * lambda) / tau;
-    }
+    combine(bq, bv, fq, fv, nv, lambda, 1.0 / tau, qj, vj);
   }
   if (times) times->rollout += elapsed_us(t0);
   t0 = std::chrono::steady_clock::now();
@@ -334,11 +404,10 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   for (int j = 0; j < kJoints; ++j) {
     const double* qj = b.q.data() + j * T;
     const double* vj = b.qd.data() + j * T;
-    const double lo = p.q_low[j], hi = p.q_high[j], vmax = p.qd_max[j];
-    for (std::int64_t t = 0; t < nv; ++t) {
-      if (!(qj[t] >= lo && qj[t] <= hi)) fail_at(t, j, kPositionOut);
-      if (!(std::fabs(vj[t]) <= vmax)) fail_at(t, j, kVelocityOver);
-    }
+    const std::int64_t out = first_outside(qj, nv, p.q_low[j], p.q_high[j]);
+    if (out < nv) fail_at(out, j, kPositionOut);
+    const std::int64_t fast = first_outside(vj, nv, -p.qd_max[j], p.qd_max[j]);
+    if (fast < nv) fail_at(fast, j, kVelocityOver);
     const double start_err = std::max(std::fabs(qj[0] - q0[j]), std::fabs(vj[0] - qd0[j]));
     if (!(start_err <= d.start_tolerance)) fail_at(0, j, kStartMismatch);
     if (!(std::fabs(vj[nv - 1]) <= d.end_speed)) fail_at(nv - 1, j, kNotAtRest);
@@ -351,15 +420,14 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   for (int j = 0; j < kJoints; ++j) {
     const double* vj = b.qd.data() + j * T;
     double* aj = b.qdd.data() + j * T;
-    aj[0] = (vj[1] - vj[0]) / dt;
-    for (std::int64_t t = 1; t + 1 < nv; ++t) aj[t] = (vj[t + 1] - vj[t - 1]) / (2.0 * dt);
+    const double per_dt = 1.0 / dt, per_2dt = 1.0 / (2.0 * dt);  // multiplies: ~1e-16 apart
+    aj[0] = (vj[1] - vj[0]) * per_dt;
+    for (std::int64_t t = 1; t + 1 < nv; ++t) aj[t] = (vj[t + 1] - vj[t - 1]) * per_2dt;
     // The last planned sample: central with qd = 0 after it, one-sided at the grid's end.
-    if (nv < T) aj[nv - 1] = (0.0 - vj[nv - 2]) / (2.0 * dt);
-    else aj[T - 1] = (vj[T - 1] - vj[T - 2]) / dt;
-    const double amax = p.qdd_max[j];
-    for (std::int64_t t = 0; t < nv; ++t) {
-      if (!(std::fabs(aj[t]) <= amax)) fail_at(t, j, kAccelerationOver);
-    }
+    if (nv < T) aj[nv - 1] = (0.0 - vj[nv - 2]) * per_2dt;
+    else aj[T - 1] = (vj[T - 1] - vj[T - 2]) * per_dt;
+    const std::int64_t hard = first_outside(aj, nv, -p.qdd_max[j], p.qdd_max[j]);
+    if (hard < nv) fail_at(hard, j, kAccelerationOver);
   }
   if (times) times->acceleration += elapsed_us(t0);
   t0 = std::chrono::steady_clock::now();
@@ -369,10 +437,8 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
                    b.tau.data());
   for (int j = 0; j < kJoints; ++j) {
     const double* tj = b.tau.data() + j * T;
-    const double tmax = p.torque_max[j];
-    for (std::int64_t t = 0; t < nv; ++t) {
-      if (!(std::fabs(tj[t]) <= tmax)) fail_at(t, j, kTorqueOver);
-    }
+    const std::int64_t over = first_outside(tj, nv, -p.torque_max[j], p.torque_max[j]);
+    if (over < nv) fail_at(over, j, kTorqueOver);
   }
   if (times) times->torque += elapsed_us(t0);
   t0 = std::chrono::steady_clock::now();

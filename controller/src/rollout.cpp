@@ -74,10 +74,10 @@ RolloutTables build_rollout_tables(const Description& d) {
       const bool zsa = d.zero_start_acceleration;
       const double fend = d.forcing_end;
       // The base columns' inputs at normalised time si: (q0, g, q'0) as the pipeline has them.
-      auto base_inputs = [&](double si, double* u) {
+      auto base_inputs = [&](double si, double* u, bool with_zsa) {
         if (si > fend) {
           u[0] = 0.0; u[1] = ab; u[2] = 0.0;
-        } else if (!zsa) {
+        } else if (!with_zsa) {
           u[0] = 0.0; u[1] = ab; u[2] = 0.0;
         } else {
           const double fade = std::exp(-0.5 * aq * si);
@@ -88,25 +88,31 @@ RolloutTables build_rollout_tables(const Description& d) {
       const auto key = std::make_tuple(aq, bq, ax, tau, nv);
       auto found = shared.find(key);
       if (found == shared.end()) {
-        std::vector<double> base(std::size_t(6 * nv));
-        double p[3] = {1.0, 0.0, 0.0}, v[3] = {0.0, 0.0, 1.0};
-        for (int col = 0; col < 3; ++col) {
-          base[std::size_t(col * nv)] = p[col];
-          base[std::size_t((3 + col) * nv)] = v[col];
-        }
-        for (std::int64_t k = 1; k < nv; ++k) {
-          const double sk = double(k - 1) / (tau * d.rate_hz);  // s[k-1] as the grid computes it
-          for (int step = 0; step < sub; ++step) {
-            const double s0 = sk + step * h;
-            double u0[3], um[3], u1[3];
-            base_inputs(s0, u0);
-            base_inputs(s0 + 0.5 * h, um);
-            base_inputs(s0 + h, u1);
-            for (int col = 0; col < 3; ++col) rk.step(&p[col], &v[col], u0[col], um[col], u1[col]);
-          }
+        std::vector<double> base(std::size_t(12 * nv));
+        for (int half = 0; half < 2; ++half) {  // the zero-start base, then eq. 1's
+          const bool with_zsa = zsa && half == 0;
+          double* rows = base.data() + half * 6 * nv;
+          double p[3] = {1.0, 0.0, 0.0}, v[3] = {0.0, 0.0, 1.0};
           for (int col = 0; col < 3; ++col) {
-            base[std::size_t(col * nv + k)] = p[col];
-            base[std::size_t((3 + col) * nv + k)] = v[col];
+            rows[col * nv] = p[col];
+            rows[(3 + col) * nv] = v[col];
+          }
+          for (std::int64_t k = 1; k < nv; ++k) {
+            const double sk = double(k - 1) / (tau * d.rate_hz);  // s[k-1] as the grid has it
+            for (int step = 0; step < sub; ++step) {
+              const double s0 = sk + step * h;
+              double u0[3], um[3], u1[3];
+              base_inputs(s0, u0, with_zsa);
+              base_inputs(s0 + 0.5 * h, um, with_zsa);
+              base_inputs(s0 + h, u1, with_zsa);
+              for (int col = 0; col < 3; ++col) {
+                rk.step(&p[col], &v[col], u0[col], um[col], u1[col]);
+              }
+            }
+            for (int col = 0; col < 3; ++col) {
+              rows[col * nv + k] = p[col];
+              rows[(3 + col) * nv + k] = v[col];
+            }
           }
         }
         t.base_storage.push_back(std::move(base));
@@ -123,13 +129,14 @@ RolloutTables build_rollout_tables(const Description& d) {
       // Forcing gains per step: each kernel's response over the step from rest.
       r.phi_start.assign(std::size_t(n), 0.0);
       kernels(cen, wid, n, 1.0, r.phi_start.data());
-      r.first.assign(std::size_t(nv), 0);
-      r.count.assign(std::size_t(nv), 0);
-      r.offset.assign(std::size_t(nv), 0);
       r.fade.assign(std::size_t(2 * nv), 0.0);
       const int points = 2 * sub + 1;
       std::vector<double> at(std::size_t(points) * std::size_t(n));
       std::vector<double> fade_at(static_cast<std::size_t>(points), 0.0);
+      // Every kernel's gain at every step (zero where it is inactive), then packed per kernel
+      // over the steps where it is active: kernel i's gains are one contiguous run.
+      std::vector<double> gq(std::size_t(nv) * std::size_t(n), 0.0), gv(gq.size(), 0.0);
+      std::vector<std::int64_t> k_first(std::size_t(n), nv), k_last(std::size_t(n), -1);
       for (std::int64_t k = 1; k < nv; ++k) {
         const double sk = double(k - 1) / (tau * d.rate_hz);
         // The 2 sub + 1 input times of the step, as the pipeline computes them.
@@ -140,7 +147,6 @@ RolloutTables build_rollout_tables(const Description& d) {
           times[2 * step + 1] = s0 + 0.5 * h;
           times[2 * step + 2] = s0 + h;
         }
-        int lo = n, hi = -1;
         for (int m = 0; m < points; ++m) {
           double* u = &at[std::size_t(m) * std::size_t(n)];
           if (times[m] > fend) {
@@ -150,9 +156,6 @@ RolloutTables build_rollout_tables(const Description& d) {
           }
           kernels(cen, wid, n, std::exp(-ax * times[m]), u);
           fade_at[std::size_t(m)] = zsa ? std::exp(-0.5 * aq * times[m]) : 0.0;
-          for (int i = 0; i < n; ++i) {
-            if (std::fabs(u[i]) > kActiveFloor) { lo = std::min(lo, i); hi = std::max(hi, i); }
-          }
         }
         auto respond = [&](auto input_at) {  // one step from rest under input_at(point)
           double p = 0.0, v = 0.0;
@@ -164,17 +167,35 @@ RolloutTables build_rollout_tables(const Description& d) {
         const auto fg = respond([&](int m) { return fade_at[std::size_t(m)]; });
         r.fade[std::size_t(2 * k)] = fg.first;
         r.fade[std::size_t(2 * k + 1)] = fg.second;
-        r.offset[std::size_t(k)] = std::int64_t(r.gain.size());
-        if (hi < lo) continue;
-        r.first[std::size_t(k)] = lo;
-        r.count[std::size_t(k)] = hi - lo + 1;
-        t.max_active_kernels = std::max(t.max_active_kernels, double(hi - lo + 1));
-        for (int i = lo; i <= hi; ++i) {
+        for (int i = 0; i < n; ++i) {
+          bool active = false;
+          for (int m = 0; m < points; ++m) {
+            active |= std::fabs(at[std::size_t(m) * std::size_t(n) + i]) > kActiveFloor;
+          }
+          if (!active) continue;
           const auto g = respond([&](int m) { return at[std::size_t(m) * std::size_t(n) + i]; });
-          r.gain.push_back(g.first);
-          r.gain.push_back(g.second);
+          gq[std::size_t(k) * std::size_t(n) + i] = g.first;
+          gv[std::size_t(k) * std::size_t(n) + i] = g.second;
+          k_first[std::size_t(i)] = std::min(k_first[std::size_t(i)], k);
+          k_last[std::size_t(i)] = std::max(k_last[std::size_t(i)], k);
         }
       }
+      r.kernel_first.assign(std::size_t(n), 0);
+      r.kernel_count.assign(std::size_t(n), 0);
+      r.kernel_offset.assign(std::size_t(n), 0);
+      double active_steps = 0;
+      for (int i = 0; i < n; ++i) {
+        r.kernel_offset[std::size_t(i)] = std::int64_t(r.gain_q.size());
+        if (k_last[std::size_t(i)] < 0) continue;
+        r.kernel_first[std::size_t(i)] = k_first[std::size_t(i)];
+        r.kernel_count[std::size_t(i)] = k_last[std::size_t(i)] - k_first[std::size_t(i)] + 1;
+        active_steps += double(r.kernel_count[std::size_t(i)]);
+        for (std::int64_t k = k_first[std::size_t(i)]; k <= k_last[std::size_t(i)]; ++k) {
+          r.gain_q.push_back(gq[std::size_t(k) * std::size_t(n) + i]);
+          r.gain_v.push_back(gv[std::size_t(k) * std::size_t(n) + i]);
+        }
+      }
+      t.max_active_kernels = std::max(t.max_active_kernels, active_steps / double(nv - 1));
     }
   }
   // Pointers last: base_storage no longer grows.
@@ -189,8 +210,14 @@ RolloutTables build_rollout_tables(const Description& d) {
   return t;
 }
 
-void rollout_joint(const JointRollout& t, double q0, double goal, double v0, const double* kw,
-                   double* base_q, double* base_v, double* force_q, double* force_v) {
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__)
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
+void rollout_joint(const JointRollout& t, double q0, double goal, double v0,
+                   const double* __restrict kw, double* __restrict base_q,
+                   double* __restrict base_v, double* __restrict eq1_q,
+                   double* __restrict eq1_v, double* __restrict force_q,
+                   double* __restrict force_v) {
   const std::int64_t nv = t.n_valid;
   const double* A = t.base;
   const double* B = A + nv;
@@ -202,21 +229,38 @@ void rollout_joint(const JointRollout& t, double q0, double goal, double v0, con
     base_q[k] = q0 * A[k] + goal * B[k] + v0 * E[k];
     base_v[k] = q0 * dA[k] + goal * dB[k] + v0 * dE[k];
   }
+  const double* A0 = dE + nv;
+  const double* B0 = A0 + nv;
+  const double* E0 = B0 + nv;
+  const double* dA0 = E0 + nv;
+  const double* dB0 = dA0 + nv;
+  const double* dE0 = dB0 + nv;
+  for (std::int64_t k = 0; k < nv; ++k) {
+    eq1_q[k] = q0 * A0[k] + goal * B0[k] + v0 * E0[k];
+    eq1_v[k] = q0 * dA0[k] + goal * dB0[k] + v0 * dE0[k];
+  }
   double f1 = 0.0;
   for (int i = 0; i < t.n_kernels; ++i) f1 += t.phi_start[std::size_t(i)] * kw[i];
-  // The per-step inputs first (independent), into the output arrays, then the recurrence.
+  // The per-step increments (independent of each other): the zero-start term, then each
+  // kernel over the steps where it is active, a contiguous multiply-add the compiler vectorises.
   force_q[0] = 0.0;
   force_v[0] = 0.0;
   for (std::int64_t k = 1; k < nv; ++k) {
-    const double* g = t.gain.data() + t.offset[std::size_t(k)];
-    const double* w = kw + t.first[std::size_t(k)];
-    double dq = -f1 * t.fade[std::size_t(2 * k)], dv = -f1 * t.fade[std::size_t(2 * k + 1)];
-    for (int i = 0, c = t.count[std::size_t(k)]; i < c; ++i) {
-      dq += g[2 * i] * w[i];
-      dv += g[2 * i + 1] * w[i];
+    force_q[k] = -f1 * t.fade[std::size_t(2 * k)];
+    force_v[k] = -f1 * t.fade[std::size_t(2 * k + 1)];
+  }
+  for (int i = 0; i < t.n_kernels; ++i) {
+    const double w = kw[i];
+    const std::int64_t first = t.kernel_first[std::size_t(i)];
+    const std::int64_t count = t.kernel_count[std::size_t(i)];
+    const double* g_q = t.gain_q.data() + t.kernel_offset[std::size_t(i)];
+    const double* g_v = t.gain_v.data() + t.kernel_offset[std::size_t(i)];
+    double* out_q = force_q + first;
+    double* out_v = force_v + first;
+    for (std::int64_t k = 0; k < count; ++k) {
+      out_q[k] += w * g_q[k];
+      out_v[k] += w * g_v[k];
     }
-    force_q[k] = dq;
-    force_v[k] = dv;
   }
 }
 

@@ -25,14 +25,15 @@ struct JointRollout {
   std::int64_t n_valid = 0;
   int n_kernels = 0;
   // Base responses for k < n_valid: rows A, B, E (positions), dA, dB, dE (velocities per unit
-  // s), each n_valid long, row-major (6, n_valid).
+  // s), then the same six of eq. 1 as printed (no zero-start term: the start-velocity guard
+  // scales between the two), each n_valid long, row-major (12, n_valid).
   const double* base = nullptr;
   double phi[4] = {1, 0, 0, 1};  // Phi of one sample step, row-major (q, q') <- (q, q')
-  // Step k = 1..n_valid-1: kernels [first[k], first[k] + count[k]) with nonzero input, their
-  // (q, q') gains at gain[offset[k] + 2 i .. + 1]; the zero-start term's gain fade[2 k ..].
-  std::vector<std::int32_t> first, count;
-  std::vector<std::int64_t> offset;
-  std::vector<double> gain, fade;
+  // Kernel i is active (nonzero input) on steps [kernel_first[i], + kernel_count[i]); its (q, q')
+  // gains over those steps at gain_q/gain_v[kernel_offset[i] ..]. The zero-start term's gain at
+  // step k: fade[2 k], fade[2 k + 1].
+  std::vector<std::int64_t> kernel_first, kernel_count, kernel_offset;
+  std::vector<double> gain_q, gain_v, fade;
   std::vector<double> phi_start;  // kernels at s = 0 (x = 1): f(1) = phi_start . k w
 };
 
@@ -40,7 +41,7 @@ struct RolloutTables {
   std::int64_t n_subtasks = 0;
   std::vector<std::vector<double>> base_storage;  // shared between joints with equal constants
   std::vector<JointRollout> joints;               // (subtask, joint), row-major
-  double max_active_kernels = 0;  // widest step (diagnostics)
+  double max_active_kernels = 0;  // most kernels active per step, on average over a joint
   const JointRollout& at(std::int64_t subtask, int joint) const {
     return joints[std::size_t(subtask * 5 + joint)];
   }
@@ -56,7 +57,8 @@ RolloutTables build_rollout_tables(const Description& d);
 // over step k (`kw` holds n_kernels coefficients k * w_i). `integrate_forcing` then turns the
 // increments into the forcing term itself.
 void rollout_joint(const JointRollout& t, double q0, double goal, double v0, const double* kw,
-                   double* base_q, double* base_v, double* force_q, double* force_v);
+                   double* base_q, double* base_v, double* eq1_q, double* eq1_v,
+                   double* force_q, double* force_v);
 
 // y[k] = Phi y[k-1] + increment[k] for the five joints of one subtask at once, in place: the
 // recurrence is a chain of dependent multiply-adds, so running the joints side by side keeps

@@ -245,6 +245,16 @@ class ParityResult:
             self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s,
                                         float(np.abs(gqd[ok] - qd[ok]).max()))
 
+    def merge(self, other: ParityResult) -> None:
+        self.max_abs_q_rad = max(self.max_abs_q_rad, other.max_abs_q_rad)
+        self.max_abs_qd_rad_s = max(self.max_abs_qd_rad_s, other.max_abs_qd_rad_s)
+        self.n_rows += other.n_rows
+        self.n_refused += other.n_refused
+        self.n_status_mismatch += other.n_status_mismatch
+        for name, n in other.refusals.items():
+            self.refusals[name] = self.refusals.get(name, 0) + n
+        self.mismatches = (self.mismatches + other.mismatches)[:5]
+
     def as_dict(self) -> dict[str, Any]:
         return {"max_abs_q_rad": self.max_abs_q_rad, "max_abs_qd_rad_s": self.max_abs_qd_rad_s,
                 "n_requests": self.n_rows, "n_refused": self.n_refused,

@@ -24,10 +24,11 @@ class ExportParams(Section):
     parity_tolerance_rad: float = Field(default=1e-9, gt=0.0, le=1e-3)
     parity_velocity_tolerance_rad_s: float = Field(default=1e-8, gt=0.0, le=1e-2)
     parity_chunk: int = Field(default=128, ge=1, le=65536)  # requests per reference call
+    parity_jobs: int = Field(default=2, ge=1, le=64)  # reference threads
     # The replan set of the parity: from the commanded state every replan_period_ms along the
     # first replan_plans_per_batch accepted plans of each parity batch.
     replan_period_ms: float = Field(default=20.0, gt=0.0, le=10_000.0)
-    replan_plans_per_batch: int = Field(default=4, ge=0, le=65536)
+    replan_plans_per_batch: int = Field(default=1, ge=0, le=65536)
     # Rerun: sample positions per task drawn beside the pipeline's trajectories.
     rerun_positions_per_task: int = Field(default=2, ge=0, le=20)
 

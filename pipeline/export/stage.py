@@ -21,6 +21,7 @@ import argparse
 import json
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -268,15 +269,25 @@ def check_parity(out_dir: Path, params, safe: SafePlanner, inputs: dict, subtask
         if ids and len(ctx):
             batches += freeze.chained_batches([subtasks.index(s) for s in ids], ctx, gca_arms,
                                               rest_postures(rest_q, gca_arms), ep.parity_chunk)
-    chained, replans = freeze.ParityResult(), freeze.ParityResult()
-    with NativePlanner(out_dir) as runtime, torch.no_grad():
-        for batch in progress(batches, desc=f"{STAGE} parity", total=len(batches)):
+    def check(batch: freeze.ChainedBatch) -> tuple[freeze.ParityResult, freeze.ParityResult]:
+        chained, replans = freeze.ParityResult(), freeze.ParityResult()
+        with NativePlanner(out_dir) as runtime, torch.no_grad():
             for request, ref in freeze.chained_reference(safe, batch):
                 chained.add(runtime.plan_batch(*(t.numpy() for t in request)), ref, request)
                 more = freeze.replan_requests(request, ref, every, ep.replan_plans_per_batch)
                 if more is not None:
                     replans.add(runtime.plan_batch(*(t.numpy() for t in more)), safe(*more),
                                 more)
+        return chained, replans
+
+    # The reference spends its time in torch kernels, which release the GIL: `parity_jobs`
+    # threads keep both cores busy, each with its own runtime (a workspace per thread).
+    chained, replans = freeze.ParityResult(), freeze.ParityResult()
+    with ThreadPoolExecutor(ep.parity_jobs) as pool:
+        for part_chained, part_replans in progress(pool.map(check, batches),
+                                                   desc=f"{STAGE} parity", total=len(batches)):
+            chained.merge(part_chained)
+            replans.merge(part_replans)
     for name, r in (("evaluation x GCA", chained), ("replan", replans)):
         log.info("parity on %d %s requests: max |dq| %.3g rad, max |dqd| %.3g rad/s, "
                  "%d status differences, %d refused", r.n_rows, name, r.max_abs_q_rad,

@@ -65,7 +65,7 @@ _PLANNER_ARRAYS: dict[str, tuple[str, ...]] = {
     "target_sel": ("S", 3, "C"), "target_off": ("S", 3),
     "adapt": ("S",), "palm_dir": ("S", 3), "palm_fix": ("S",), "palm_axis": ("S",),
     "goal_mode": ("S", "J"), "amplitude": ("S", "J"), "tau": ("S",), "n_valid": ("S",),
-    "limits": ("J", 2), "rest_q": ("J",),
+    "limits": ("J", 2), "rest_q": ("J",), "velocity_limits": ("J",),
 }
 _ENVELOPE_ARRAYS: dict[str, tuple[str, ...]] = {
     "context_low": ("S", "C"), "context_high": ("S", "C"), "context_used": ("S", "C"),
@@ -205,7 +205,7 @@ def check_arrays(arrays: Mapping[str, np.ndarray], dims: Mapping[str, int]) -> N
         if value.dtype != dtype or value.shape != want:
             raise PlannerError(f"description: array '{name}' is {value.dtype}{list(value.shape)}"
                                f", expected {np.dtype(dtype)}{list(want)}")
-        may_be_inf = name in ("qd_max", "qdd_max", "torque_max", "limits")
+        may_be_inf = name in ("qd_max", "qdd_max", "torque_max", "limits", "velocity_limits")
         if not (np.isfinite(value) | (may_be_inf & ~np.isnan(value))).all():
             raise PlannerError(f"description: array '{name}' holds NaN or inf")
     extra = sorted(set(arrays) - set(ARRAY_SHAPES))

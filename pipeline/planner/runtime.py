@@ -427,6 +427,37 @@ class Planner(torch.nn.Module):
         return torch.cat([q_start[..., None], goals[..., None], v0[..., None],
                           k[..., None] * weights], -1)
 
+    def _start_guard(self, base: torch.Tensor, eq1: torch.Tensor, mu: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The base part behind the start-velocity guard, and μ (5, B, 1).
+
+        The zero-start term (`dmp.linear_rollout_maps`) cancels the spring and the damping at the
+        start, so a moving start coasts before it brakes; where that carries a joint past its
+        range, μ ∈ [0, 1] scales the term down, towards eq. 1 as printed (which brakes at once):
+        base = eq1 + μ (base − eq1), μ the largest that keeps it inside (`range_scale`); μ = 1
+        (the base as it is, bit for bit) wherever the plan stays inside, so plans from rest and
+        replans that do not overshoot are unchanged. `mu` given: apply that μ (the velocities
+        take the positions' μ). Off with the range guard."""
+        if mu is None:
+            if not self.range_guard:
+                return base, torch.ones_like(base[..., :1])
+            mu = range_scale(eq1, base - eq1, self.limits, joint_axis=0)[..., None]
+        return torch.where(mu == 1.0, base, eq1 + mu * (base - eq1)), mu
+
+    def _velocity_guard(self, base_v: torch.Tensor, force_v: torch.Tensor,
+                        qd_start: torch.Tensor, idx: torch.Tensor, planned: torch.Tensor
+                        ) -> torch.Tensor:
+        """λ (5, B, 1) that keeps a replan's velocities inside `velocity_limits`: for rows that
+        start moving (any qd_start ≠ 0), the largest λ ∈ [0, 1] with |base′ + λ forcing′| ≤
+        v_max τ at every planned sample (normalised time: q′ = τ q̇); 1 for plans from rest,
+        which the time scale keeps inside (`pipeline.planner.time_scale`)."""
+        vmax = self.velocity_limits[:, None, None] * self.tau[idx][None, :, None]  # (5, B, 1)
+        room = torch.where(force_v > 0, vmax - base_v, -vmax - base_v)
+        ratio = torch.where((force_v != 0) & planned, room / force_v, math.inf)
+        lam = ratio.amin(-1, keepdim=True).clamp(0.0, 1.0)
+        moving = (qd_start != 0).any(-1)[None, :, None]
+        return torch.where(moving, lam, torch.ones_like(lam))
+
     def _guard(self, base: torch.Tensor, forcing: torch.Tensor) -> torch.Tensor:
         """The range guard's λ (5, B) of joint-major (5, B, T) float64 position parts
         (`adaptation.range_scale`: base = rows [A; B; E], forcing = rows C), or 1 where
@@ -451,7 +482,7 @@ class Planner(torch.nn.Module):
         qd_start = torch.zeros_like(q_start) if qd_start is None else qd_start
         goals, weights = self.adapted(idx, context, arm_lengths, subtask=i, target=target)
         coeffs = self._coefficients(idx, q_start, qd_start, goals, weights)
-        pos, _ = self.subtask_maps(i)  # (5, R, T) float64
+        pos, vel = self.subtask_maps(i)  # (5, R, T) float64
         nb = _BASE_ROWS
         base = torch.einsum("bjn,jnt->jbt", coeffs[..., :nb], pos[:, :nb])  # (5, B, T)
         forcing = torch.einsum("bjn,jnt->jbt", coeffs[..., nb:], pos[:, nb:])
@@ -459,10 +490,32 @@ class Planner(torch.nn.Module):
         if self.range_guard:
             lo, hi = self.limits[:, 0, None], self.limits[:, 1, None]  # (5, 1)
             out = ((q.amin(-1) < lo) | (q.amax(-1) > hi)).any(0)  # (B,)
+            # Rows the guards may change: those leaving a range, and moving starts (whose
+            # velocities the guard keeps inside, `_velocity_guard`).
+            out |= (qd_start != 0).any(-1) & bool(torch.isfinite(self.velocity_limits).any())
             rows = torch.nonzero(out)[:, 0]
             if len(rows):
-                lam = self._guard(base[:, rows], forcing[:, rows])  # (5, b)
-                q[:, rows] = base[:, rows] + forcing[:, rows] * lam[..., None]
+                off, nv = int(self.map_offset[i]), int(self.n_valid[i])
+                pad = self.n_samples - nv
+
+                def held(block: torch.Tensor) -> torch.Tensor:  # (5, 3, n_valid) -> (5, 3, T)
+                    return torch.cat([block, block[..., -1:].expand(-1, -1, pad)], -1)
+
+                c = coeffs[rows]
+                eq1 = torch.einsum("bjn,jnt->jbt", c[..., :nb],
+                                   held(self.base_eq1[:, :, off:off + nv]))
+                b, mu = self._start_guard(base[:, rows], eq1)
+                lam = self._guard(b, forcing[:, rows])[..., None]  # (5, b, 1)
+                eq1_v = self.base_eq1[:, :, off + nv: off + 2 * nv]
+                planned = torch.arange(self.n_samples)[None, None, :] < nv
+                zero = torch.zeros(5, nb, pad, dtype=DTYPE)
+                eq1_v = torch.einsum("bjn,jnt->jbt", c[..., :nb], torch.cat([eq1_v, zero], -1))
+                base_v, _ = self._start_guard(
+                    torch.einsum("bjn,jnt->jbt", c[..., :nb], vel[:, :nb]), eq1_v, mu)
+                force_v = torch.einsum("bjn,jnt->jbt", c[..., nb:], vel[:, nb:])
+                lam = torch.minimum(lam, self._velocity_guard(
+                    base_v, force_v, qd_start[rows], torch.full((len(rows),), i), planned))
+                q[:, rows] = b + forcing[:, rows] * lam
         return q.permute(1, 2, 0)
 
     def rollout(self, idx: torch.Tensor, q_start: torch.Tensor, qd_start: torch.Tensor,
@@ -510,23 +563,33 @@ class Planner(torch.nn.Module):
         def held(part: torch.Tensor) -> torch.Tensor:  # (5, B, T), its sample n_valid - 1 on
             return torch.where(planned, part, part.gather(2, end))
 
+        windows0 = self.base_eq1.unfold(2, self.n_samples, 1)
         if _one_subtask(idx):
             # One window for every row: a batched matrix product over the joints (BLAS), the
             # same sums as `rows_sum` in another order (~1e-16 apart).
-            def parts(m: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-                m = m[:, :, 0].to(DTYPE)  # (5, R, T)
-                return (torch.einsum("jrb,jrt->jbt", c[:, :nb], m[:, :nb]),
-                        torch.einsum("jrb,jrt->jbt", c[:, nb:], m[:, nb:]))
+            def parts(m: torch.Tensor, first: int, stop: int) -> torch.Tensor:
+                m = m[:, first:stop, 0].to(DTYPE)  # (5, R, T)
+                return torch.einsum("jrb,jrt->jbt", c[:, first:stop], m)
 
-            (base_q, force_q), (base_v, force_v) = parts(pos), parts(vel)
+            p0 = windows0[:, :, pos_col[:1]]
+            v0 = windows0[:, :, (pos_col + n_valid)[:1]]
+            base_q, force_q = parts(pos, 0, nb), parts(pos, nb, n_rows)
+            base_v, force_v = parts(vel, 0, nb), parts(vel, nb, n_rows)
+            eq1_q, eq1_v = parts(p0, 0, nb), parts(v0, 0, nb)
         else:
             base_q, force_q = rows_sum(pos, 0, nb), rows_sum(pos, nb, n_rows)
             base_v, force_v = rows_sum(vel, 0, nb), rows_sum(vel, nb, n_rows)
+            p0, v0 = windows0[:, :, pos_col], windows0[:, :, pos_col + n_valid]
+            eq1_q, eq1_v = rows_sum(p0, 0, nb), rows_sum(v0, 0, nb)
         # Both parts hold their own last planned sample, so q does too, bit for bit, and the
         # guard sees the held samples as they are planned.
-        base = held(base_q)
+        base, mu = self._start_guard(held(base_q), held(eq1_q))
+        base_v, _ = self._start_guard(base_v, eq1_v, mu)
         forcing = held(force_q)
         lam = self._guard(base, forcing)[..., None]  # (5, B, 1)
+        if self.range_guard:
+            lam = torch.minimum(lam, self._velocity_guard(base_v, force_v, qd_start, idx,
+                                                          planned))
         q = base + forcing * lam
         qd_raw = base_v + force_v * lam
         qd = torch.where(planned, qd_raw / self.tau[idx][None, :, None], 0.0)
@@ -655,6 +718,26 @@ def rollout_maps_for(basis_df: pd.DataFrame, subtask: str, s: np.ndarray,
     return out  # type: ignore[return-value]
 
 
+def base_maps_eq1(basis_df: pd.DataFrame, subtask: str, s: np.ndarray) -> list[np.ndarray]:
+    """Per joint of `subtask`, the base rows [A; B; E] (3, 2 T) (positions then velocities) of eq. 1
+    as printed, without the zero-start term, on the grid `s`. They depend on the grid and on
+    alpha_q, beta_q only (not on the kernels: one dummy kernel integrates them), so joints with
+    the same constants share one integration."""
+    done: dict[tuple[float, float], np.ndarray] = {}
+    out = []
+    for joint in JOINTS:
+        row = _basis_row(basis_df, subtask, joint)
+        key = (float(row["alpha_q"]), float(row["beta_q"]))
+        if key not in done:
+            basis = dmp.Basis(np.array([[0.5]]), np.array([[1.0]]),
+                              dmp.DMPConstants(key[0], key[1], float(row["alpha_x"])))
+            m = dmp.linear_rollout_maps(basis, s, substeps=2, forcing_end=1.0)
+            done[key] = np.stack([np.concatenate([m.A, m.dA]), np.concatenate([m.B, m.dB]),
+                                  np.concatenate([m.E, m.dE])])
+        out.append(done[key])
+    return out
+
+
 def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Mapping[str, Any],
                   rate_hz: float = 1000.0, loops: int = 2, mode: str = "swivel",
                   damping_m: float = 1e-4, limits_rad: np.ndarray | None = None,
@@ -662,7 +745,8 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
                   swivel: Sequence[int] = (180, 3, 21), range_guard: bool = True,
                   maps_dtype: torch.dtype = DTYPE, settle_fraction: float = 0.0,
                   zero_start_acceleration: bool = False,
-                  time_scale: Mapping[str, float] | None = None) -> Planner:
+                  time_scale: Mapping[str, float] | None = None,
+                  velocity_rad_s: np.ndarray | None = None) -> Planner:
     """The runtime planner from `data/fit/basis.parquet`, `networks.pt` (loaded) and scene.json.
 
     Parameters
@@ -689,6 +773,9 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
     zero_start_acceleration : plans from rest start with zero acceleration for any start, goal
         and weights (`planner.zero_start_acceleration`, `dmp.linear_rollout_maps`); off: eq. 1
         as printed, whose start acceleration is (α β (g − q0) + f(1)) / τ²
+    velocity_rad_s : (5,) [rad/s] the velocity limits the range guard keeps a replan inside
+        (a plan from a moving state; plans from rest are kept inside them by `time_scale`);
+        None: unbounded
     time_scale : {subtask: c ≥ 1}: the subtask's DMP runs over c·τ instead of its demonstrated
         τ, the same path with speeds / c and accelerations / c² (`pipeline.planner.time_scale`,
         calibrated by `train` and stored in `networks.pt`); None: the demonstrated durations
@@ -740,10 +827,15 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         "tau": torch.tensor(taus, dtype=DTYPE),
         "n_valid": torch.tensor(n_valid, dtype=torch.long),
         "maps": torch.zeros(nj, n_out + 2, int(offsets[-1]), dtype=DTYPE),
+        # [A; B; E] of eq. 1 as printed (no zero-start term), same columns: the start-velocity
+        # guard scales the zero-start term between these and the maps' own base rows.
+        "base_eq1": torch.zeros(nj, _BASE_ROWS, int(offsets[-1]), dtype=DTYPE),
         "map_offset": torch.as_tensor(offsets[:-1]),
         "limits": torch.tensor([[-math.inf, math.inf]] * nj, dtype=DTYPE)
         if limits_rad is None else torch.tensor(np.array(limits_rad, float), dtype=DTYPE),
         "rest_q": torch.zeros(nj, dtype=DTYPE),
+        "velocity_limits": torch.full((nj,), math.inf, dtype=DTYPE) if velocity_rad_s is None
+        else torch.as_tensor(np.asarray(velocity_rad_s, float), dtype=DTYPE).clone(),
         "has_rest": torch.tensor(0.0, dtype=DTYPE),
     }
     if rest_rad is not None:
@@ -792,6 +884,7 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         # s = t / τ on the controller grid: 0 to 1 (the phase), then the settle tail.
         grid = np.arange(n_valid[i]) / (taus[i] * rate_hz)
         joint_maps = rollout_maps_for(basis_df, s, grid, zero_start_acceleration)
+        eq1 = base_maps_eq1(basis_df, s, grid)
         for j, (joint, maps) in enumerate(zip(JOINTS, joint_maps, strict=True)):
             row = _basis_row(basis_df, s, joint)
             buf["goal_mode"][i, j] = float(row["mode"] == "goal")
@@ -805,6 +898,7 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
             rows = np.concatenate([st[:2], e, st[2:]])  # [A; B; E; C]
             cols = slice(int(offsets[i]), int(offsets[i]) + 2 * n_valid[i])
             buf["maps"][j, : nk + 3, cols] = torch.as_tensor(rows)
+            buf["base_eq1"][j, :, cols] = torch.as_tensor(eq1[j])
     buf["maps"] = buf["maps"].to(maps_dtype)
     return Planner(buf, subtasks, loops, mode, damping_m, rate_hz, reach_tolerance_m, swivel,
                    range_guard)
@@ -990,5 +1084,6 @@ def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
                                                 ap.swivel.points), ap.range_guard,
                          maps_dtype=maps_dtype, settle_fraction=tp.settle_fraction,
                          zero_start_acceleration=tp.zero_start_acceleration,
+                         velocity_rad_s=params.limits.velocity_deg_s.as_array_rad(),
                          time_scale=networks.get(TIME_SCALE_KEY) if tp.time_scale.enabled
                          else None)

@@ -1,6 +1,7 @@
 """The integration guides run as written: every ```sh and ```python block of docs/artifact.md and
 controller/README.md, from a root laid out like the repository (data/planner = the small test
-artifact, build/controller = the test build, .venv and controller/ the repository's)."""
+description exported by the real stage, build/controller = the test build, .venv and controller/
+the repository's)."""
 
 from __future__ import annotations
 
@@ -10,10 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers.artifact import REPO
-from tests.helpers.controller import BUILD
+from tests.helpers.controller import BUILD, REPO
 
-pytestmark = pytest.mark.xdist_group("export")
+pytestmark = pytest.mark.xdist_group("controller")
 
 GUIDES = ("docs/artifact.md", "controller/README.md")
 FENCE = re.compile(r"^```(sh|python)\n(.*?)^```", re.S | re.M)

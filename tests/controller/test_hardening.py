@@ -9,6 +9,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.helpers.controller import BUILD, EXIT, build_controller, run
@@ -55,14 +56,18 @@ def test_sanitized_runtime_plans_fuzzes_and_verifies(sanitized: Path, package: P
 @pytest.mark.skipif(shutil.which("qemu-x86_64") is None, reason="needs qemu-user (Debian)")
 def test_runs_on_an_old_cpu_with_the_same_plan(binary: Path, package: Path,
                                                tmp_path: Path) -> None:
-    """Under qemu as Nehalem (2008: no AVX, AVX2, FMA) the baseline code runs and plans bit for
-    bit what this machine plans (-ffp-contract=off: every clone rounds the same). The control:
-    a program that uses AVX2 dies there, so the model does refuse what it lacks."""
+    """Under qemu as Nehalem (2008: no AVX, AVX2, FMA) the baseline code runs and plans what
+    this machine plans. Not bit for bit: our own loops round the same in every clone
+    (-ffp-contract=off), but glibc's exp, sin, atan2 pick FMA variants by CPU too, a last-bit
+    difference (measured ~1e-15 rad). The control: a program that uses AVX2 dies there, so the
+    model does refuse what it lacks."""
     native = run(binary, package, ["--example"])
     old = run(binary, package, ["--example"], prefix=["qemu-x86_64", "-cpu", "Nehalem"],
               timeout=600)
     assert old.returncode == 0, old.stderr
-    assert old.stdout == native.stdout
+    a = np.loadtxt(native.stdout.splitlines()[1:], delimiter=",")
+    b = np.loadtxt(old.stdout.splitlines()[1:], delimiter=",")
+    assert a.shape == b.shape and np.abs(a - b).max() <= 1e-12
     src = tmp_path / "avx2.cpp"
     src.write_text('int main() { asm volatile("vpaddd %ymm0, %ymm1, %ymm2"); return 0; }\n')
     subprocess.run(["g++", "-o", str(tmp_path / "avx2"), str(src)], check=True)

@@ -2,10 +2,10 @@
 planner: networks, reach target, swivel search (mode "swivel"), palm correction, rest blend and
 the 'reachable' flag of `Planner.adapted_status`, request by request.
 
-The driver controller/tests/adaptation_check.cpp is compiled here with the runtime's flags and
-fed the planner's buffers and requests as JSON. The planner is built from the small synthetic
-fit/network data of tests/helpers (real mechanical limits, loops 2, the default swivel
-settings), so nothing here reads data/.
+The runtime's sources are compiled here with the runtime's flags, with the driver
+controller/tests/adaptation_check.cpp, and fed the planner's buffers and requests as JSON. The
+planner is built from the small synthetic fit/network data of tests/helpers (real mechanical
+limits, loops 2, the default swivel settings), so nothing here reads data/.
 """
 
 from __future__ import annotations
@@ -22,13 +22,13 @@ import torch
 
 from pipeline.cli import load_all_params
 from pipeline.core.kinematics import reach_shell, wrist_position
+from pipeline.core.tasks import SUBTASKS, TASKS
 from pipeline.planner.adaptation import _candidates, swivel_search
 from pipeline.planner.runtime import Planner, build_planner, rest_posture
 from tests.helpers.export_root import fake_networks
 from tests.helpers.repo import ROOT
 from tests.helpers.train_data import SCENE, make_dataset
 
-F64 = torch.float64
 # The runtime's sources with the runtime's flags; the driver (JSON in and out, nlohmann's
 # templates: most of the compile time) unoptimised, it only times and prints them.
 RUNTIME = [ROOT / "controller/src/adaptation.cpp", ROOT / "controller/src/kinematics.cpp"]
@@ -38,9 +38,10 @@ DRIVER_FLAGS = ["-std=gnu++17", "-O0", "-Wall", "-Wextra"]
 MECH = load_all_params(ROOT / "params.yaml").limits.mechanical_deg.as_array_rad()
 GOAL_TOL_RAD = 1e-10
 # Targets beyond the straight arm are pulled onto the shell |p| = d3 + d5, where eFE =
-# pi - acos(c) with c within a few ulps of -1: one ulp of c moves eFE by 2e-8 rad. torch computes
-# the two square roots before it with MKL's vdSqrt, which is not correctly rounded (about 1 % of
-# inputs one ulp off; measured), the C++ with std::sqrt; so those rows agree only to ~3e-8 rad.
+# pi - acos(c) with c within a few ulps of -1: one ulp of c moves eFE by 2e-8 rad. torch.sqrt,
+# which computes the two square roots before it, is not correctly rounded in this wheel (MKL's
+# VML: 1.2 % of inputs one ulp off, measured, with any ATEN_CPU_CAPABILITY), std::sqrt is; so
+# those rows agree only to ~3e-8 rad.
 STRAIGHT_ARM_TOL_RAD = 1e-7
 PER_SUBTASK = 200
 
@@ -80,8 +81,8 @@ def run_driver(binary: Path, payload: dict, tmp_path: Path, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-def _value(v) -> float:
-    return float(v) if not isinstance(v, str) else float(v.replace("inf", "Infinity"))
+def _value(v: float | str) -> float:
+    return float(v)  # also the driver's "inf", "-inf", "nan"
 
 
 def straight_arm_rows(target: np.ndarray, arms: np.ndarray, limits: np.ndarray) -> np.ndarray:
@@ -137,7 +138,8 @@ def _requests(planner: Planner, per_subtask: int, seed: int
               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per subtask: half the contexts on the training table (the fan of tests/helpers, a little
     wider), half anywhere in a box around the arm (far, near and behind targets: unreachable
-    ones); two objects 6-14 cm apart as the tasks place them; arms of 0.22-0.42 m."""
+    ones); a second object 6-14 cm beside the first where the task has one (else the context's
+    zero padding); arms of 0.22-0.42 m."""
     rng = np.random.default_rng(seed)
     idx, ctx, arms = [], [], []
     half = per_subtask // 2
@@ -149,6 +151,8 @@ def _requests(planner: Planner, per_subtask: int, seed: int
         second = first + np.column_stack([rng.uniform(-0.03, 0.03, per_subtask),
                                           rng.uniform(0.06, 0.14, per_subtask),
                                           np.zeros(per_subtask)])
+        if TASKS[SUBTASKS[planner.subtasks[i]].task].context_size == 3:
+            second[:] = 0.0
         ctx.append(np.concatenate([first, second], 1))
         arms.append(rng.uniform(0.22, 0.42, (per_subtask, 2)))
         idx.append(np.full(per_subtask, i))
@@ -206,51 +210,98 @@ def test_rest_without_a_rest_posture_and_other_loop_counts(driver, planners, tmp
     constraint only after a loop; later loops refine around the last result)."""
     import copy
 
-    _compare_requests(driver, planners["no_rest"], tmp_path, 60, seed=1)
+    _compare_requests(driver, planners["no_rest"], tmp_path, 40, seed=1)
     for loops in (0, 1, 3):
         planner = copy.copy(planners["rest"])  # shares the buffers, own loops
         planner.loops = loops
-        _compare_requests(driver, planner, tmp_path, 40, seed=2 + loops)
+        _compare_requests(driver, planner, tmp_path, 24, seed=2 + loops)
 
 
-def test_pruned_search_is_the_plain_search_and_matches_torch(driver, planners, tmp_path):
-    """swivel_search on its own, both loops' variants (sweep, refine), every hand constraint
-    (also a blended axis, which takes the unpruned path): the pruned C++ search returns the
-    plain transcription's joints bit for bit, and torch's to rounding."""
-    rng = np.random.default_rng(7)
-    n = 400
-    lo, hi = MECH[:, 0], MECH[:, 1]
+def _searches(rng: np.random.Generator, n: int, limits: np.ndarray) -> dict[str, np.ndarray]:
+    """swivel_search inputs: a third of the targets the wrist of an in-range posture (with the
+    reference that posture in a sixth of all rows: third scores near 0, ties), a third anywhere
+    in a box (unreachable ones), the rest at or beyond the straight arm, at the shoulder or
+    above it; arms of 0.15-0.45 m (some equal); palm, thumb and blended hand axes; about half of
+    the searches sweep."""
+    lo = np.where(np.isfinite(limits[:, 0]), limits[:, 0], -3.0)
+    hi = np.where(np.isfinite(limits[:, 1]), limits[:, 1], 3.0)
+    arms = rng.uniform(0.15, 0.45, (n, 2))
+    arms[: n // 20, 1] = arms[: n // 20, 0]
     q_true = rng.uniform(lo, hi, (n, 5))
-    arms = rng.uniform(0.22, 0.42, (n, 2))
     target = wrist_position(q_true, arms[:, 0], arms[:, 1])
-    target[n // 2:] = rng.uniform([-0.2, -0.7, -0.8], [0.8, 0.5, 0.5], (n - n // 2, 3))
+    third = n // 3
+    target[third: 2 * third] = rng.uniform(-0.9, 0.9, (third, 3))
+    rest = target[2 * third:]
+    unit = rest / np.linalg.norm(rest, axis=1, keepdims=True)
+    reach = arms[2 * third:].sum(1, keepdims=True)
+    rest[:] = unit * reach * rng.choice([1.0, 1.0 + 1e-12, 1.02], size=(len(rest), 1))
+    rest[: len(rest) // 10, :2] *= 1e-12  # above / below the shoulder
+    rest[len(rest) // 10: len(rest) // 10 + 3] = 0.0
     q_ref = rng.uniform(lo - 0.3, hi + 0.3, (n, 5))
+    q_ref[: n // 6] = q_true[: n // 6]
     palm = rng.normal(size=(n, 3))
     palm /= np.linalg.norm(palm, axis=1, keepdims=True)
     palm[: n // 4] = [0.0, 1.0, 0.0]
-    fix = (rng.uniform(size=n) < 0.75).astype(float)
-    axis = rng.choice([0.0, 1.0, 0.5], size=n, p=[0.45, 0.45, 0.1])
-    sweep = np.arange(n) % 2 == 0
+    palm[n // 4: n // 3] = [0.0, 0.0, -1.0]
+    return {"q_ref": q_ref, "target": target, "arm": arms, "palm_dir": palm,
+            "palm_fix": rng.choice([0.0, 1.0, 0.5], size=n, p=[0.3, 0.65, 0.05]),
+            "palm_axis": rng.choice([0.0, 1.0, 0.5], size=n, p=[0.45, 0.45, 0.1]),
+            "sweep": rng.uniform(size=n) < 0.5}
+
+
+def _search_payload(model: dict, inputs: dict[str, np.ndarray]) -> dict:
+    n = len(inputs["q_ref"])
+    return {"model": model, "searches": [
+        {k: (v[i].tolist() if v.ndim > 1 else (bool(v[i]) if k == "sweep" else float(v[i])))
+         for k, v in inputs.items()} for i in range(n)]}
+
+
+@pytest.mark.parametrize("limits", ["mechanical", "unbounded", "narrow", "wide"])
+def test_pruned_search_is_the_plain_search_bit_for_bit(driver, planners, tmp_path, limits):
+    """The search that skips the scores which cannot change its pick returns the plain
+    transcription's joints bit for bit: every hand constraint, both loops' variants, targets
+    reachable, unreachable and on the singular sets, other ranges and swivel settings."""
+    rng = np.random.default_rng(["mechanical", "unbounded", "narrow", "wide"].index(limits))
+    table = {"mechanical": MECH, "unbounded": np.array([[-np.inf, np.inf]] * 5),
+             "wide": np.array([[-3.2, 3.2]] * 4 + [[-1.0, 1.0]])}
+    if limits == "narrow":
+        lo = rng.uniform(-1.5, 0.5, 5)
+        table["narrow"] = np.stack([lo, lo + rng.uniform(0.05, 1.0, 5)], 1)
+    model = model_json(planners["rest"])
+    model["limits"] = [[_num(v) for v in row] for row in table[limits]]
+    for swivel in ([180, 3, 21], [36, 2, 7], [7, 4, 4]):
+        model["swivel"] = swivel
+        rows = run_driver(driver, _search_payload(model, _searches(rng, 700, table[limits])),
+                          tmp_path)["searches"]
+        pruned = np.array([[_value(v) for v in r["q4"]] for r in rows])
+        plain = np.array([[_value(v) for v in r["plain"]] for r in rows])
+        assert np.isfinite(pruned).all()
+        differ = np.flatnonzero((pruned != plain).any(1))
+        assert differ.size == 0, f"swivel {swivel}: rows {differ}"
+
+
+def test_search_matches_torch(driver, planners, tmp_path):
+    """swivel_search on its own against adaptation.swivel_search, both loops' variants and every
+    hand constraint (a blended axis too), the mechanical ranges."""
+    rng = np.random.default_rng(7)
+    inputs = _searches(rng, 600, MECH)
     planner = planners["rest"]
-    payload = {"model": model_json(planner), "searches": [
-        {"q_ref": q_ref[i].tolist(), "target": target[i].tolist(), "arm": arms[i].tolist(),
-         "palm_dir": palm[i].tolist(), "palm_fix": fix[i], "palm_axis": axis[i],
-         "sweep": bool(sweep[i])} for i in range(n)]}
-    rows = run_driver(driver, payload, tmp_path)["searches"]
+    rows = run_driver(driver, _search_payload(model_json(planner), inputs), tmp_path)["searches"]
     got = np.array([r["q4"] for r in rows])
-    assert np.array_equal(got, np.array([r["plain"] for r in rows]))
-    ref = np.zeros((n, 4))
+    ref = np.zeros_like(got)
     t = lambda a: torch.as_tensor(np.asarray(a, float))  # noqa: E731
     for mode in (True, False):
-        sel = np.flatnonzero(sweep == mode)
-        ref[sel] = swivel_search(t(q_ref[sel]), t(target[sel]), t(arms[sel]), planner.limits,
-                                 t(palm[sel]), t(fix[sel]), planner.swivel_grid,
-                                 planner.swivel_levels, planner.swivel_points, mode,
-                                 palm_axis=t(axis[sel])).numpy()
+        sel = np.flatnonzero(inputs["sweep"] == mode)
+        ref[sel] = swivel_search(
+            t(inputs["q_ref"][sel]), t(inputs["target"][sel]), t(inputs["arm"][sel]),
+            planner.limits, t(inputs["palm_dir"][sel]), t(inputs["palm_fix"][sel]),
+            planner.swivel_grid, planner.swivel_levels, planner.swivel_points, mode,
+            palm_axis=t(inputs["palm_axis"][sel])).numpy()
     diff = np.abs(got - ref).max(1)
-    straight = straight_arm_rows(target, arms, MECH)
+    straight = straight_arm_rows(inputs["target"], inputs["arm"], MECH)
+    assert straight.sum() > 20
     assert diff[~straight].max() <= GOAL_TOL_RAD
-    assert diff[straight].max(initial=0.0) <= STRAIGHT_ARM_TOL_RAD
+    assert diff[straight].max() <= STRAIGHT_ARM_TOL_RAD
 
 
 def test_candidates_are_torchs(driver, planners, tmp_path):

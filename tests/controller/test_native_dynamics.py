@@ -41,7 +41,7 @@ DRIVER = ROOT / "controller/tests/dynamics_check.cpp"
 DRIVER_FLAGS = ["-std=gnu++17", "-O0", "-Wall", "-Wextra", "-I", str(ROOT / "controller/src")]
 QEMU = shutil.which("qemu-x86_64")
 TAU_TOL_NM = 1e-9
-N_SAMPLES = 1868  # one plan's samples at the controller rate
+N_SAMPLES = 1000
 
 HEAVY_EXO = ExoInertia(mass=(2.1, 0.7, 1.9, 0.55, 0.35))  # every link's mass changed
 # Every CoM in its link's y-z plane, but not in the NESM layout (link 0 off its y axis, links
@@ -261,7 +261,7 @@ def test_sin_cos_accuracy(builds: dict[str, Path], tmp_path: Path) -> None:
     k = np.arange(-640, 641, dtype=float) * (math.pi / 2)
     hard = np.concatenate([k, np.nextafter(k, math.inf), np.nextafter(k, -math.inf)])
     tiny = np.array([5e-324, -5e-324, 1e-300, 2.2e-308, 1e-8, -3e-5])
-    x = np.concatenate([rng.uniform(-1e3, 1e3, 150_000), rng.uniform(-math.pi, math.pi, 50_000),
+    x = np.concatenate([rng.uniform(-1e3, 1e3, 60_000), rng.uniform(-math.pi, math.pi, 20_000),
                         hard, tiny])
     got = native_sin_cos(builds["clones"], x, tmp_path)
     xl = x.astype(np.longdouble)

@@ -39,10 +39,10 @@ def test_killed_export_never_leaves_an_unverified_artifact(root: Path) -> None:
     final = root / "data/planner"
     _run(root)
     reference = sha256_tree(final)
-    assert set(reference) == {artifact.PT2_FILE, artifact.MANIFEST_FILE, artifact.SUMS_FILE}
+    assert set(reference) == {artifact.ARRAYS_FILE, artifact.MANIFEST_FILE, artifact.SUMS_FILE}
     shutil.rmtree(final)
     points = [
-        ("program saved, before the manifest", lambda: files_in_temp(final, artifact.PT2_FILE)
+        ("arrays written, before the manifest", lambda: files_in_temp(final, artifact.ARRAYS_FILE)
          >= 1, 0.0),
         ("manifest written, parity running", lambda: files_in_temp(final, artifact.SUMS_FILE)
          >= 1, 0.5),
@@ -61,18 +61,16 @@ def test_killed_export_never_leaves_an_unverified_artifact(root: Path) -> None:
 def test_failed_parity_publishes_nothing(root: Path, monkeypatch) -> None:
     from pipeline.export import stage
     from pipeline.export.errors import ExportParityError
-    from pipeline.export.freeze import ChainedParity, MapsParity, ParityResult
+    from pipeline.export.freeze import ParityResult
 
-    def failing(safe, batches, pt2_path, *args, **kwargs) -> ChainedParity:
-        loaded = artifact.read_manifest(Path(pt2_path).parent)  # what parity sees: a whole
-        assert loaded["files"], "parity runs on the complete, hash-checked artifact"
-        return ChainedParity(artifact.PT2_FILE, ParityResult(1.0, 1.0, 1, 0, 0, False, {}), None,
-                             0.0, MapsParity())
+    def failing(out_dir, *args, **kwargs) -> tuple[ParityResult, ParityResult]:
+        artifact.load_planner(out_dir)  # what parity sees: a whole, verified description
+        return ParityResult(max_abs_q_rad=1.0, n_rows=1), ParityResult()
 
     assert (root / "data/planner").exists()  # the previous test's artifact
     monkeypatch.chdir(root)
-    monkeypatch.setattr(stage.freeze, "chained_parity", failing)
-    with pytest.raises(ExportParityError, match="parity failed"):
+    monkeypatch.setattr(stage, "check_parity", failing)
+    with pytest.raises(ExportParityError, match="parity on the evaluation x GCA set failed"):
         stage.main(["--params", "params.yaml"])
     assert not (root / "data/planner").exists()  # the superseded artifact is gone too
     assert temp_siblings(root / "data/planner") == []

@@ -38,26 +38,27 @@ def test_stage_writes_a_verified_artifact(stage_root: Path) -> None:
     assert set(manifest["subtasks"]) == set(SUBTASKS)
     assert len(manifest["training_data_sha256"]) == 64 and len(manifest["params_sha256"]) == 64
     sums = (stage_root / "data/planner" / artifact.SUMS_FILE).read_text()
-    assert artifact.PT2_FILE in sums and artifact.MANIFEST_FILE in sums
+    assert artifact.ARRAYS_FILE in sums and artifact.MANIFEST_FILE in sums
+    assert sorted(p.name for p in (stage_root / "data/planner").iterdir()) == sorted(
+        [artifact.ARRAYS_FILE, artifact.MANIFEST_FILE, artifact.SUMS_FILE])
 
 
 def test_stage_parity_report(stage_root: Path) -> None:
     report = json.loads((stage_root / "reports/export.json").read_text())
     parity = report["parity"]
-    assert parity["passed"] and parity["max_abs_q_rad"] <= 1e-6
-    assert parity["max_abs_qd_rad_s"] <= 1e-5
-    maps = report["maps_vs_float64"]  # float64 maps: the artifact's planner is the pipeline's
-    assert maps["passed"] and maps["same_planner"] == (maps["maps_dtype"] == "float64")
-    assert parity["project_importable_in_child"] is False
+    chained = parity["evaluation_gca"]
+    assert parity["passed"] and chained["max_abs_q_rad"] <= 1e-9
+    assert chained["max_abs_qd_rad_s"] <= 1e-8 and chained["n_status_mismatch"] == 0
+    assert parity["replan"]["n_requests"] > 0 and parity["replan"]["n_status_mismatch"] == 0
     # every evaluation position x GCA subject, each task's subtasks chained
     data = make_dataset(DATASET, repetitions=1)
     n_sub = {t: len(TASKS[t].subtasks) for t in TASKS}
     per_task = data["eval_positions"].groupby("task").size()
     expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * len(data["gca_subjects"])
-    assert parity["n_requests"] == expected
+    assert chained["n_requests"] == expected
     # Synthetic evaluation positions are random, so some lie outside the training hull + margin:
     # those, and only those kinds of refusal, are expected (the next test checks which rows).
-    assert set(parity["refusals"]) <= {"object_outside_workspace"}
+    assert set(chained["refusals"]) <= {"object_outside_workspace"}
 
 
 def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> None:

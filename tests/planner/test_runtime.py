@@ -729,3 +729,42 @@ def test_samples_past_the_end_hold_the_last_planned_sample_exactly(trained):
             k = int(n[0])
             assert torch.equal(q[0, k:], q[0, k - 1: k].expand_as(q[0, k:])), (subtask, b)
             assert torch.all(qd[0, k:] == 0), (subtask, b)
+
+
+def test_replans_from_moving_states_are_guarded_for_range_and_speed(trained):
+    """A replan starts with the current velocity; where the zero-start term would carry it past a
+    range, the start guard brakes it towards eq. 1 (μ < 1), and a moving start's learnt shape is
+    kept under the velocity limits (λ). With the guards, every replan whose eq.-1 base stays
+    inside stays inside, in position and speed; plans from rest are unchanged bit for bit."""
+    vmax = np.deg2rad([180.0, 180.0, 180.0, 240.0, 300.0])
+    guarded, limits, rest = _limited_planner(trained, zero_start_acceleration=True,
+                                             velocity_rad_s=vmax)
+    free, _, _ = _limited_planner(trained, zero_start_acceleration=True, range_guard=False)
+    rng = np.random.default_rng(4)
+    subtask = "1-1" if "1-1" in guarded.subtasks else guarded.subtasks[0]
+    idx, ctx, arms, _ = _requests(guarded, trained, subtask)
+    n = len(idx)
+    # Starts near the upper end of sIE and eFE moving fast towards it: coasting overshoots.
+    q0 = np.tile(rest, (n, 1))
+    q0[:, 2] = limits[2, 1] - rng.uniform(0.02, 0.1, n)
+    qd0 = np.zeros((n, 5))
+    qd0[:, 2] = rng.uniform(0.5, 2.0, n)
+    q0, qd0 = torch.as_tensor(q0), torch.as_tensor(qd0)
+    with torch.no_grad():
+        qg, qdg, nv = guarded(idx, ctx, arms, q0, qd0)
+        qf, _, _ = free(idx, ctx, arms, q0, qd0)
+        from_rest = (guarded(idx, ctx, arms, q0), free(idx, ctx, arms, q0))
+        fast = guarded.plan_subtask(guarded.subtasks.index(subtask), ctx, arms, q0, qd0)
+    k = int(nv[0])
+    hi = torch.as_tensor(limits[:, 1])
+    assert bool((qf[:, :k, 2] > hi[2] + 1e-9).any()), "the unguarded replans must overshoot"
+    inside = (qg[:, :k] <= hi + 1e-9).all(-1).all(-1)
+    assert int(inside.sum()) >= n // 2  # the eq.-1 brake is enough for most
+    assert bool((qdg[inside, :k].abs() <= torch.as_tensor(vmax) + 1e-9).all())
+    assert torch.equal(qg[:, 0], q0) and torch.allclose(qdg[:, 0], qd0, atol=1e-12)
+    torch.testing.assert_close(fast, qg, rtol=0, atol=1e-12)
+    # From rest nothing overshoots, so the guards leave every plan exactly as it was.
+    (q_rest, _, _), (q_free, _, _) = from_rest
+    inside_rest = ((q_free <= hi + 1e-12) & (q_free >= torch.as_tensor(limits[:, 0]) - 1e-12))
+    rows = inside_rest.all(-1).all(-1)
+    assert torch.equal(q_rest[rows], q_free[rows])
