@@ -41,7 +41,13 @@ def test_example_runs_as_written(binary: Path, package: Path, tmp_path: Path, gu
     (root / "data").mkdir(parents=True)
     (root / "build").mkdir()
     (root / "data/planner").symlink_to(package)
-    (root / "build/controller").symlink_to(BUILD)
+    # The build's products, not its directory: the guide's own build block configures a fresh
+    # tree there (CMake refuses a cache made for another path, and must not rewrite the tests').
+    (root / "build/controller").mkdir()
+    if "cmake" not in code:  # a build block builds its own; the others use the tests' build
+        for built in ("exo_plan", "exo_double_buffer", "exo_planner_checks",
+                      "libexo_planner.so", "libexo_planner.a"):
+            (root / "build/controller" / built).symlink_to(BUILD / built)
     (root / ".venv").symlink_to(REPO / ".venv")
     (root / "controller").symlink_to(REPO / "controller")
     argv = ["bash", "-euo", "pipefail", "-c", code] if lang == "sh" else [

@@ -91,10 +91,12 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
 
 
 def test_stage_artifact_plans_like_the_pipeline(stage_root: Path) -> None:
+    from pipeline.planner import description
+
     frozen = artifact.load_planner(stage_root / "data/planner")
-    env = frozen.manifest["envelope"]
-    ctx = np.array(env["context_low"][0][:3]) + 0.06  # inside the drink box, past the margin
-    q0 = (np.array(env["start_low"][0]) + np.array(env["start_high"][0])) / 2
+    env = description.read_arrays(stage_root / "data/planner" / description.ARRAYS_FILE)
+    ctx = env["context_low"][0][:3] + 0.06  # inside the drink box, past the margin
+    q0 = (env["start_low"][0] + env["start_high"][0]) / 2
     try:
         plan = frozen.plan("1-1", ctx, [0.33, 0.30], q0)
     except artifact.PlannerRefusal as exc:  # the box centre may be outside the hull: say why
