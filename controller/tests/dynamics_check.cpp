@@ -1,10 +1,12 @@
-// dynamics_check: drives controller/src/dynamics.{h,cpp} for tests/controller/test_native_dynamics.py.
+// dynamics_check: controller/src/dynamics.{h,cpp} driven from JSON, for
+// tests/controller/test_native_dynamics.py and for timing.
 //
 //   dynamics_check INPUT.json                  torques of INPUT's trajectory, as JSON on stdout
-//   dynamics_check --sin-cos INPUT.json        sin and cos of INPUT's "x", as JSON on stdout
+//   dynamics_check INPUT.json --sin-cos        sin and cos of INPUT's "x", as JSON on stdout
 //   dynamics_check INPUT.json --bench N [--samples T]
 //                                              N timed calls on T (default 1868) samples of
-//                                              random motion with INPUT's device and arm
+//                                              random motion with INPUT's device and arm;
+//                                              prints target, median_us, p99_us, min_us
 //
 // INPUT: {"device": {DeviceModel member: number or nested lists}, "upper_arm": m,
 // "forearm": m, "q", "qd", "qdd": 5 lists of n numbers (joint-major), optional "stride" (>= n:
@@ -18,8 +20,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
-#include <cstring>
 #include <fstream>
 #include <iostream>
 #include <limits>
@@ -169,9 +169,10 @@ int bench(const json& in, long iterations, std::size_t n) {
   }
   std::sort(us.begin(), us.end());
   const std::size_t count = us.size();
-  std::printf("inverse_dynamics target=%s zero_pattern=%s samples=%zu iterations=%zu median_us=%.2f p99_us=%.2f "
-              "min_us=%.2f (checksum %.6g)\n",
-              exo::dynamics_target(), exo::zero_pattern_name(exo::zero_pattern(arm)), n, count, us[count / 2], us[count * 99 / 100], us[0], sink);
+  std::printf("inverse_dynamics target=%s zero_pattern=%s samples=%zu iterations=%zu "
+              "median_us=%.2f p99_us=%.2f min_us=%.2f (checksum %.6g)\n",
+              exo::dynamics_target(), exo::zero_pattern_name(exo::zero_pattern(arm)), n, count,
+              us[count / 2], us[count * 99 / 100], us[0], sink);
   return 0;
 }
 
@@ -180,7 +181,7 @@ int bench(const json& in, long iterations, std::size_t n) {
 int main(int argc, char** argv) {
   try {
     std::vector<std::string> args(argv + 1, argv + argc);
-    if (args.size() == 2 && args[0] == "--sin-cos") return sin_cos(read_json(args[1].c_str()));
+    if (args.size() == 2 && args[1] == "--sin-cos") return sin_cos(read_json(args[0].c_str()));
     if (args.size() == 1) return torques(read_json(args[0].c_str()));
     if ((args.size() == 3 || args.size() == 5) && args[1] == "--bench") {
       const long iterations = std::stol(args[2]);
@@ -193,8 +194,7 @@ int main(int argc, char** argv) {
       return bench(read_json(args[0].c_str()), iterations, n);
     }
     std::fprintf(stderr,
-                 "usage: dynamics_check INPUT.json | --sin-cos INPUT.json | "
-                 "INPUT.json --bench N [--samples T]\n");
+                 "usage: dynamics_check INPUT.json [--sin-cos | --bench N [--samples T]]\n");
     return 1;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "dynamics_check: %s\n", e.what());

@@ -218,6 +218,58 @@ class ExoInertia:
 DEFAULT_EXO = ExoInertia()
 
 
+def device_model_arrays(
+    exo: ExoInertia = DEFAULT_EXO,
+    arm: ArmInertia = DE_LEVA_MALE,
+    *,
+    body_mass_kg: float,
+    gravity: float = GRAVITY,
+) -> dict[str, np.ndarray]:
+    """The device model as float64 arrays, keyed by the members of the C++ ``exo::DeviceModel``.
+
+    What the C++ torque check (``controller/src/dynamics.h``: ``arm_dynamics``,
+    ``inverse_dynamics``) needs to reproduce `link_components` and `inverse_dynamics_torch`
+    for any arm lengths.
+
+    Parameters
+    ----------
+    exo : ExoInertia
+        Exoskeleton links.
+    arm : ArmInertia
+        Anthropometric table (rows upper arm, forearm, hand).
+    body_mass_kg : float
+        Subject body mass [kg] (keyword only: the caller says which, e.g. the envelope's).
+    gravity : float
+        Magnitude of gravity [m/s^2], along -z of the base frame.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``exo_mass`` (5,) [kg], ``exo_com_offset`` (5, 3) [m], ``exo_com_fraction`` (5,),
+        ``exo_inertia_diag`` (5, 3) [kg m^2] (`LINKS` order); ``segment_mass_fraction`` (3,),
+        ``segment_com_fraction`` (3,), ``segment_gyration`` (3, 3) (rows upper arm, forearm,
+        hand; columns sagittal, transverse, longitudinal), ``hand_length_ratio`` (),
+        ``body_mass_kg`` () [kg], ``gravity`` () [m/s^2].
+    """
+    segments = (arm.upper_arm, arm.forearm, arm.hand)
+
+    def f64(value: Any) -> np.ndarray:
+        return np.array(value, dtype=np.float64)
+
+    return {
+        "exo_mass": f64(exo.mass),
+        "exo_com_offset": f64(exo.com_offset),
+        "exo_com_fraction": f64(exo.com_fraction),
+        "exo_inertia_diag": f64(exo.inertia_diag),
+        "segment_mass_fraction": f64([s.mass_fraction for s in segments]),
+        "segment_com_fraction": f64([s.com_fraction for s in segments]),
+        "segment_gyration": f64([s.gyration for s in segments]),
+        "hand_length_ratio": f64(arm.hand_length_ratio),
+        "body_mass_kg": f64(body_mass_kg),
+        "gravity": f64(gravity),
+    }
+
+
 @dataclass(frozen=True, eq=False)
 class LinkInertial:
     """Inertial parameters of one link, in that link's frame.
