@@ -61,7 +61,7 @@ constexpr int kPerCandidate = 1 + 2 + 3 + 3 + 4 + 2 + 3 + 1;
 // the ranges and the hand-orientation constraint.
 struct SearchTarget {
   double tie, slack;                 // adaptation._TIE_RAD, ORIENTATION_SLACK_RAD
-  double cos_slack_above, cos_slack_below;  // cos(slack) + 2e-9, - 1e-7 (orientation_reach)
+  double cos_slack_above, cos_slack_below;  // cos(slack) + 2e-9 and - 1e-7
   double outside;                    // surely_outside's margin: 1e-9 + 10 tie
   int steps;                         // singular_steps
   const double *h, *cell;            // singular_offsets
@@ -428,8 +428,11 @@ bool shoulder_bounds(const SearchTarget& t, const double q_ref[5], const Candida
   const double rho = std::sqrt(e[1] * e[1] + e[2] * e[2]);
   if (!(rho > 1e-150)) return false;
   const double c2 = std::sqrt((1.0 - ec) * (1.0 + ec));
-  // With a perturbed elbow, asin's slope bound needs cos q2 well above the perturbation.
-  if (de > 0.0 && !(c2 > 1e-3)) return false;
+  // With a perturbed elbow, asin's slope bound needs cos q2 well above the perturbation, and q1
+  // away from atan2's branch cut (-e2 < 0, e1 ~ 0), where the two sides differ by 2 pi.
+  if (de > 0.0 && (!(c2 > 1e-3) || (-e[2] < 0.0 && std::fabs(e[1]) < 100.0 * de))) {
+    return false;
+  }
   const double inv_rho = 1.0 / rho;
   double* trig = c.trig + 4 * k;
   trig[0] = -e[2] * inv_rho;
@@ -462,7 +465,7 @@ bool shoulder_bounds(const SearchTarget& t, const double q_ref[5], const Candida
 // approximations, with cos q3, -sin q3 = local / |local|: R within
 // |d|_1 (2 dtrig1 + 2 dtrig2 + 2 dl / |local|), margin 100 times that + 1e-12; the second score
 // is then at least acos(reach_hi) - slack. false where no bound is at hand: a straight arm, and
-// q3 near atan2's branch cut or where |local| < 1e-6 (the bound there would be void).
+// q3 within 100 dl of atan2's branch cut or where |local| < 1e-6 (the bound would be void).
 bool arm_bounds(const SearchTarget& t, const double q_ref[5], const Candidates& c, int k,
                 double de, double* v1_lo, double* dd_lo, double* reach_hi) {
   if (!t.circle.bent) return false;
@@ -476,10 +479,13 @@ bool arm_bounds(const SearchTarget& t, const double q_ref[5], const Candidates& 
   const double local_x = c2 * f[0] + s1 * s2 * f[1] - c1 * s2 * f[2];
   const double local_y = c1 * f[1] + s1 * f[2];
   const double size = std::sqrt(local_x * local_x + local_y * local_y);
-  if (!(size > 1e-6) || (local_x < 0.0 && std::fabs(local_y) < 1e-10)) return false;
-  const double inv_size = 1.0 / size;
   const double df = 1e-15 + de * t.circle.d3 * inv_d5;
   const double dl = 2.0 * err[0] + 3.0 * err[1] + 3.0 * df + 5e-15;
+  // Near the branch cut (local_x < 0, local_y ~ 0) the two sides' atan2 differ by 2 pi.
+  if (!(size > 1e-6) || (local_x < 0.0 && std::fabs(local_y) < 100.0 * dl + 1e-10)) {
+    return false;
+  }
+  const double inv_size = 1.0 / size;
   const double q3 = atan2_near(-local_y, local_x), eps = 1e-13 + 100.0 * dl * inv_size;
   const double out = clamp_min(t.lo[2] - (q3 + eps), 0.0) + clamp_min((q3 - eps) - t.hi[2], 0.0);
   const double d = clamp_min(std::fabs(q3 - q_ref[2]) - eps, 0.0);
@@ -684,26 +690,26 @@ double reference_swivel(const SearchTarget& t, const double q_ref[5]) {
 }
 
 // `swivel_search` from the prepared target: the NESM joints, clamped into the ranges. `table`:
-// the sweep's uniform angles with their cos, sin (fill_swivel_table), or null.
+// fill_swivel_table's, or null.
 template <bool kPlain>
-void search(const SearchTarget& t, const double q_ref[5], const double limits[5][2], int grid,
-            int levels, int points, bool sweep, const double* table, double* scratch,
-            double q4_out[4]) {
-  const Candidates c = candidate_views(scratch, max_candidates(grid, points));
+void search(const AdaptationModel& m, const SearchTarget& t, const double q_ref[5], bool sweep,
+            const double* table, double* scratch, double q4_out[4]) {
+  const int grid = m.swivel_grid;
+  const Candidates c = candidate_views(scratch, max_candidates(m));
   auto score = kPlain ? score_and_pick_plain : score_and_pick;
   double best, step;
   if (sweep) {
-    const int n = fill_candidates(std::atan2(t.v[0], t.u[0]), grid, c.gamma, table);
+    const int n = fill_candidates(std::atan2(t.v[0], t.u[0]), grid, t.steps, t.h, c.gamma, table);
     const int k = score(t, q_ref, n, c, table, table != nullptr ? grid : 0, nullptr);
     best = c.gamma[k];
-    step = candidate_spacing(k, grid);
+    step = candidate_spacing(k, grid, t.steps, t.cell);
   } else {
     best = reference_swivel(t, q_ref);
     step = 2 * kPi / grid;
   }
-  const int half = half_of(points);
-  const int n = level_count(points);
-  for (int level = 0; level < levels; ++level) {
+  const int half = half_of(m.swivel_points);
+  const int n = level_count(m.swivel_points);
+  for (int level = 0; level < m.swivel_levels; ++level) {
     for (int k = 0; k < n; ++k) c.gamma[k] = best + step * (double(k - half) / half);
     // The level's angles are best + up to `step` (rounded): its candidates' cos and sin for the
     // bounds by the series around best where that is short.
@@ -714,8 +720,16 @@ void search(const SearchTarget& t, const double q_ref[5], const double limits[5]
   }
   double q[3], trig[4];
   kin::swivel_posture(t.circle, best, q, trig);
-  for (int j = 0; j < 3; ++j) q4_out[j] = clamp(q[j], limits[j][0], limits[j][1]);
-  q4_out[3] = clamp(t.circle.q4, limits[3][0], limits[3][1]);
+  for (int j = 0; j < 3; ++j) q4_out[j] = clamp(q[j], m.limits[j][0], m.limits[j][1]);
+  q4_out[3] = clamp(t.circle.q4, m.limits[3][0], m.limits[3][1]);
+}
+
+// The singular offsets and cells of `m`: from its table, else computed into `scratch`
+// (2 singular_steps doubles).
+const double* offsets_of(const AdaptationModel& m, double* scratch) {
+  if (m.swivel_table != nullptr) return m.swivel_table + 3 * m.swivel_grid;
+  singular_offsets(m, scratch, scratch + m.singular_steps);
+  return scratch;
 }
 
 // Planner.networks for one row: the learnt goals (5) and the DMP weights (5 x (O - 1)).
@@ -810,46 +824,72 @@ const char* check_adaptation_model(const AdaptationModel& m) {
     if (!(range[0] <= range[1])) return "a joint range is empty or NaN";
   }
   if (!(m.reach_tolerance_m >= 0.0)) return "reach tolerance must be >= 0";
+  if (!(m.tie_rad >= 0.0 && m.tie_rad <= 1e-6)) return "tie_rad must be in [0, 1e-6]";
+  if (!(m.orientation_slack_rad >= 0.0 && m.orientation_slack_rad < 0.5 * kPi)) {
+    return "orientation_slack_rad must be in [0, pi / 2)";
+  }
+  if (m.singular_steps < 2) return "singular_steps must be >= 2";
+  if (!(m.singular_first_rad > 0.0 && m.singular_last_rad > m.singular_first_rad &&
+        m.singular_last_rad < kPi)) {
+    return "the singular span must be 0 < first < last < pi";
+  }
+  if (!(m.singular_cell_floor_rad >= 0.0 && m.singular_cell_floor_rad < kPi)) {
+    return "singular_cell_floor_rad must be in [0, pi)";
+  }
   return nullptr;
 }
 
-std::size_t swivel_scratch_doubles(int grid, int points) {
-  return std::size_t(max_candidates(grid, points)) * kPerCandidate;
+std::size_t swivel_scratch_doubles(const AdaptationModel& m) {
+  return std::size_t(max_candidates(m)) * kPerCandidate + 2 * std::size_t(m.singular_steps);
 }
 
 std::size_t adaptation_scratch_doubles(const AdaptationModel& m) {
-  return std::size_t(m.hidden) + m.n_out + swivel_scratch_doubles(m.swivel_grid, m.swivel_points);
+  return std::size_t(m.hidden) + m.n_out + swivel_scratch_doubles(m);
 }
 
-int swivel_candidates(const double p[3], int grid, double* gamma, double* spacing) {
+int swivel_candidate_count(const AdaptationModel& m) { return sweep_count(m); }
+
+int swivel_candidates(const AdaptationModel& m, const double p[3], double* gamma,
+                      double* spacing, double* scratch) {
   double n[3], u[3], v[3];
   kin::circle_frame(p, n, u, v);
-  const int count = fill_candidates(std::atan2(v[0], u[0]), grid, gamma, nullptr);
-  for (int k = 0; k < count; ++k) spacing[k] = candidate_spacing(k, grid);
+  const double* offsets = offsets_of(m, scratch);
+  const int steps = m.singular_steps;
+  const int count =
+      fill_candidates(std::atan2(v[0], u[0]), m.swivel_grid, steps, offsets, gamma, nullptr);
+  for (int k = 0; k < count; ++k) {
+    spacing[k] = candidate_spacing(k, m.swivel_grid, steps, offsets + steps);
+  }
   return count;
 }
 
-std::size_t swivel_table_doubles(int grid) { return std::size_t(3) * grid; }
+std::size_t swivel_table_doubles(const AdaptationModel& m) {
+  return std::size_t(3) * m.swivel_grid + 2 * std::size_t(m.singular_steps);
+}
 
-void fill_swivel_table(int grid, double* table) {
-  for (int i = 0; i < grid; ++i) {
-    const double gamma = uniform_candidate(i, grid);
+void fill_swivel_table(const AdaptationModel& m, double* table) {
+  for (int i = 0; i < m.swivel_grid; ++i) {
+    const double gamma = uniform_candidate(i, m.swivel_grid);
     table[3 * i] = gamma;
     table[3 * i + 1] = std::cos(gamma);
     table[3 * i + 2] = std::sin(gamma);
   }
+  double* offsets = table + 3 * m.swivel_grid;
+  singular_offsets(m, offsets, offsets + m.singular_steps);
 }
 
-void swivel_search(const double q_ref[5], const double target[3], const double arm_lengths[2],
-                   const double limits[5][2], const double palm_dir[3], double palm_fix,
-                   double palm_axis, int grid, int levels, int points, bool sweep,
-                   double q4_out[4], double* scratch, bool plain) {
+void swivel_search(const AdaptationModel& m, const double q_ref[5], const double target[3],
+                   const double arm_lengths[2], const double palm_dir[3], double palm_fix,
+                   double palm_axis, bool sweep, double q4_out[4], double* scratch,
+                   bool plain) {
+  const double* offsets = offsets_of(m, scratch);
+  double* search_scratch = scratch + 2 * m.singular_steps;
   SearchTarget t;
-  prepare_target(target, arm_lengths, limits, palm_dir, palm_fix, palm_axis, &t);
+  prepare_target(m, target, arm_lengths, palm_dir, palm_fix, palm_axis, offsets, &t);
   if (plain) {
-    search<true>(t, q_ref, limits, grid, levels, points, sweep, nullptr, scratch, q4_out);
+    search<true>(m, t, q_ref, sweep, m.swivel_table, search_scratch, q4_out);
   } else {
-    search<false>(t, q_ref, limits, grid, levels, points, sweep, nullptr, scratch, q4_out);
+    search<false>(m, t, q_ref, sweep, m.swivel_table, search_scratch, q4_out);
   }
 }
 
@@ -871,14 +911,15 @@ void adapt_request(const AdaptationModel& m, int s, const double context[6],
   // A rest subtask (adapt 0) keeps 0 * (its adapted goal) of the loops below: torch runs them
   // and multiplies the result away, so they are skipped here.
   if (adapt != 0.0 && m.loops > 0) {
-    SearchTarget t;
-    prepare_target(target, arm_lengths, m.limits, m.palm_dir + 3 * s, m.palm_fix[s],
-                   m.palm_axis[s], &t);
     double* search_scratch = scratch + m.hidden + m.n_out;
+    const double* offsets = offsets_of(m, search_scratch);
+    search_scratch += 2 * m.singular_steps;
+    SearchTarget t;
+    prepare_target(m, target, arm_lengths, m.palm_dir + 3 * s, m.palm_fix[s], m.palm_axis[s],
+                   offsets, &t);
     for (int done = 1; done <= m.loops; ++done) {
       double q4[4];
-      search<false>(t, q, m.limits, m.swivel_grid, m.swivel_levels, m.swivel_points,
-                    done == 1, m.swivel_table, search_scratch, q4);
+      search<false>(m, t, q, done == 1, m.swivel_table, search_scratch, q4);
       for (int j = 0; j < 4; ++j) q[j] = q4[j];
     }
     q[4] = palm_corrected_wps(m, s, q);

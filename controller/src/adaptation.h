@@ -49,15 +49,23 @@ struct AdaptationModel {
   int loops = 2;
   int swivel_grid = 180, swivel_levels = 3, swivel_points = 21;
   double reach_tolerance_m = 0.010;
-  // Optional: the sweep's uniform swivel angles with their cos and sin
-  // (swivel_table_doubles(grid)), filled once by fill_swivel_table(swivel_grid, ...); null:
+  // adaptation.search_constants(), the search's fixed numbers (the description's
+  // adaptation.constants); the defaults are the Python's.
+  double tie_rad = 1e-12;                                // _TIE_RAD
+  double orientation_slack_rad = 0x1.657184ae74487p-4;   // ORIENTATION_SLACK_RAD, 5 deg
+  int singular_steps = 12;                               // _SINGULAR_STEPS
+  double singular_first_rad = 1e-6, singular_last_rad = 0.3;  // _SINGULAR_SPAN_RAD
+  double singular_cell_floor_rad = 1e-7;                 // _SINGULAR_CELL_FLOOR_RAD
+  // Optional: what the sweep's candidates share across requests (the uniform swivel angles
+  // with their cos and sin, the offsets around the singular swivel), swivel_table_doubles(*this)
+  // doubles filled once by fill_swivel_table(*this, ...) after the fields above are set; null:
   // computed in every call. The same numbers either way (a cos and a sin fewer per uniform
-  // candidate and loop).
+  // candidate, 13 pow fewer per request).
   const double* swivel_table = nullptr;
 };
 
-std::size_t swivel_table_doubles(int grid);
-void fill_swivel_table(int grid, double* table);
+std::size_t swivel_table_doubles(const AdaptationModel& m);
+void fill_swivel_table(const AdaptationModel& m, double* table);
 
 // nullptr if `m` can be run, else what is wrong with it (a static string). The shapes of the
 // arrays cannot be checked here: that is the loader's part.
@@ -83,22 +91,23 @@ void adapt_request(const AdaptationModel& m, int subtask, const double context[6
                    const double arm_lengths[2], double goals[5], double* weights,
                    bool* reachable, double* scratch, AdaptationInfo* info = nullptr);
 
-// adaptation.swivel_search for one row (the planner's loops call it; exposed for the parity
-// tests of the search on its own): NESM goal joints q4_out (4) [rad] reaching `target` [m]
-// inside `limits` nearest `q_ref` (5) over the swivel angle. `scratch`: at least
-// swivel_scratch_doubles(grid, points). The search skips the scores that cannot change its
-// pick (see adaptation.cpp, score_and_pick); `plain` computes every score of every candidate
-// instead, as the Python does: the same result bit for bit, slower (for the tests of that).
-std::size_t swivel_scratch_doubles(int grid, int points);
-void swivel_search(const double q_ref[5], const double target[3], const double arm_lengths[2],
-                   const double limits[5][2], const double palm_dir[3], double palm_fix,
-                   double palm_axis, int grid, int levels, int points, bool sweep,
-                   double q4_out[4], double* scratch, bool plain = false);
+// adaptation.swivel_search for one row with m's ranges, swivel settings and constants (the
+// planner's loops call it; exposed for the tests of the search on its own): NESM goal joints
+// q4_out (4) [rad] reaching `target` [m] inside the ranges nearest `q_ref` (5) over the swivel
+// angle. `scratch`: swivel_scratch_doubles(m). The search leaves out the scores that cannot
+// change its pick (adaptation.cpp, score_and_pick); `plain` computes every score of every
+// candidate instead, as the Python does: the same result bit for bit, slower (for the tests).
+std::size_t swivel_scratch_doubles(const AdaptationModel& m);
+void swivel_search(const AdaptationModel& m, const double q_ref[5], const double target[3],
+                   const double arm_lengths[2], const double palm_dir[3], double palm_fix,
+                   double palm_axis, bool sweep, double q4_out[4], double* scratch,
+                   bool plain = false);
 
 // adaptation._candidates for one row: the first level's swivel angles and each one's spacing
-// (grid + kSwivelSingularCandidates of each) for the shell-clipped target p [m].
-constexpr int kSwivelSingularSteps = 12;  // adaptation._SINGULAR_STEPS
-constexpr int kSwivelSingularCandidates = 2 * kSwivelSingularSteps + 1;
-int swivel_candidates(const double p[3], int grid, double* gamma, double* spacing);
+// (swivel_candidate_count(m) of each: the uniform grid, then 2 singular_steps + 1 around the
+// singular swivel) for the shell-clipped target p [m]; `scratch`: 2 singular_steps doubles.
+int swivel_candidate_count(const AdaptationModel& m);
+int swivel_candidates(const AdaptationModel& m, const double p[3], double* gamma,
+                      double* spacing, double* scratch);
 
 }  // namespace exo

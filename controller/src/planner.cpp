@@ -95,6 +95,7 @@ struct Planner::Impl {
   Description d;
   RolloutTables rollout;
   AdaptationModel adaptation;
+  std::vector<double> swivel_table;  // the uniform swivel candidates' cos/sin, built at load
   DeviceModel device;
   std::int64_t S = 0, O = 0, F = 0, T = 0;
   double q_low[5], q_high[5], qd_max[5], qdd_max[5], torque_max[5];  // tolerance included
@@ -178,12 +179,19 @@ Status Planner::open(const std::string& dir, std::string* error) {
     a.swivel_levels = d.swivel_levels;
     a.swivel_points = d.swivel_points;
     a.reach_tolerance_m = d.reach_tolerance_m;
-    // PENDING a.tie_rad = d.tie_rad;
-    // PENDING a.orientation_slack_rad = d.orientation_slack_rad;
-    // PENDING a.singular_steps = d.singular_steps;
-    // PENDING a.singular_first_rad = d.singular_first_rad;
-    // PENDING a.singular_last_rad = d.singular_last_rad;
-    // PENDING a.singular_cell_floor_rad = d.singular_cell_floor_rad;
+    a.tie_rad = d.tie_rad;
+    a.orientation_slack_rad = d.orientation_slack_rad;
+    a.singular_steps = d.singular_steps;
+    a.singular_first_rad = d.singular_first_rad;
+    a.singular_last_rad = d.singular_last_rad;
+    a.singular_cell_floor_rad = d.singular_cell_floor_rad;
+    if (const char* bad = check_adaptation_model(a)) {
+      if (error) *error = std::string(dir) + ": the adaptation settings: " + bad;
+      return Status::kIntegrity;
+    }
+    p->swivel_table.assign(swivel_table_doubles(a), 0.0);
+    fill_swivel_table(a, p->swivel_table.data());
+    a.swivel_table = p->swivel_table.data();
     DeviceModel& m = p->device;
     for (int j = 0; j < 5; ++j) {
       m.exo_mass[j] = d.f("device.exo_mass")[j];

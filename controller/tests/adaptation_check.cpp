@@ -4,9 +4,13 @@
 //   adaptation_check INPUT.json --bench N [--request I]
 //                                                    median etc. of N timed adapt_request calls
 //                                                    of request I (default 0), JSON on stdout
+//   adaptation_check INPUT.json --bench-search N [--search I]
+//                                                    the same of swivel_search (searches[I]),
+//                                                    pruned and plain
 //
 // INPUT.json: {"model": {...the AdaptationModel fields, arrays flattened row-major, "limits"
-// 5 x 2, "swivel" [grid, levels, points]...}, "requests": [{"subtask", "context", "arm"}],
+// 5 x 2, "swivel" [grid, levels, points], "constants" (optional: adaptation.search_constants())
+// ...}, "requests": [{"subtask", "context", "arm"}],
 // "swivel_table" (default true: filled as the runtime does) "searches": [{"q_ref", "target",
 // "arm", "palm_dir", "palm_fix", "palm_axis", "sweep"}] (swivel_search with the model's limits
 // and settings, pruned and plain),
@@ -122,13 +126,22 @@ exo::AdaptationModel load_model(const json& j, Tables* t) {
   m.swivel_levels = swivel.at(1).get<int>();
   m.swivel_points = swivel.at(2).get<int>();
   m.reach_tolerance_m = number(j.at("reach_tolerance_m"));
-  // As the runtime will: the table once at load (false: every call computes it).
-  if (j.value("swivel_table", true) && m.swivel_grid > 0) {
-    t->swivel_table.resize(exo::swivel_table_doubles(m.swivel_grid));
-    exo::fill_swivel_table(m.swivel_grid, t->swivel_table.data());
-    m.swivel_table = t->swivel_table.data();
+  if (j.contains("constants")) {  // adaptation.search_constants(); else the defaults
+    const json& k = j.at("constants");
+    m.tie_rad = number(k.at("tie_rad"));
+    m.orientation_slack_rad = number(k.at("orientation_slack_rad"));
+    m.singular_steps = k.at("singular_steps").get<int>();
+    m.singular_first_rad = number(k.at("singular_first_rad"));
+    m.singular_last_rad = number(k.at("singular_last_rad"));
+    m.singular_cell_floor_rad = number(k.at("singular_cell_floor_rad"));
   }
   if (const char* why = exo::check_adaptation_model(m)) throw std::runtime_error(why);
+  // As the runtime will: the table once at load (false: every call computes it).
+  if (j.value("swivel_table", true)) {
+    t->swivel_table.resize(exo::swivel_table_doubles(m));
+    exo::fill_swivel_table(m, t->swivel_table.data());
+    m.swivel_table = t->swivel_table.data();
+  }
   return m;
 }
 
@@ -150,6 +163,24 @@ std::vector<Row> load_requests(const json& in, const exo::AdaptationModel& m) {
   return rows;
 }
 
+// Median, p99, min and max [us] of `iterations` timed calls of `call`, after 200 untimed ones
+// (caches and branch predictors warm).
+template <class Call>
+json time_calls(int iterations, Call call) {
+  for (int i = 0; i < 200; ++i) call();
+  std::vector<double> us(iterations);
+  for (int i = 0; i < iterations; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    call();
+    const auto t1 = std::chrono::steady_clock::now();
+    us[i] = std::chrono::duration<double, std::micro>(t1 - t0).count();
+  }
+  std::sort(us.begin(), us.end());
+  auto at = [&](double f) { return us[std::min<std::size_t>(us.size() - 1, f * us.size())]; };
+  return {{"median_us", at(0.5)}, {"p99_us", at(0.99)}, {"min_us", us.front()},
+          {"max_us", us.back()}, {"iterations", iterations}};
+}
+
 int bench(const exo::AdaptationModel& m, const std::vector<Row>& rows, int iterations,
           int which) {
   if (which < 0 || which >= int(rows.size())) {
@@ -161,26 +192,42 @@ int bench(const exo::AdaptationModel& m, const std::vector<Row>& rows, int itera
   double goals[5];
   bool reachable = false;
   const Row& r = rows[which];
+  double sink = 0;  // the results are used: the calls cannot be optimised away
+  json out = time_calls(iterations, [&] {
+    exo::adapt_request(m, r.subtask, r.context.data(), r.arm.data(), goals, weights.data(),
+                       &reachable, scratch.data());
+    sink += goals[0];
+  });
+  out["request"] = which;
+  out["checksum"] = sink;
+  std::cout << out.dump() << "\n";
+  return 0;
+}
+
+// swivel_search of searches[which], pruned and plain.
+int bench_search(const json& in, const exo::AdaptationModel& m, int iterations, int which) {
+  if (!in.contains("searches") || which < 0 || which >= int(in.at("searches").size())) {
+    std::fprintf(stderr, "--search %d: no such entry in the input's searches\n", which);
+    return 2;
+  }
+  const json& s = in.at("searches").at(which);
+  const auto q_ref = numbers(s.at("q_ref"), 5), target = numbers(s.at("target"), 3);
+  const auto arm = numbers(s.at("arm"), 2), palm = numbers(s.at("palm_dir"), 3);
+  const double fix = number(s.at("palm_fix")), axis = number(s.at("palm_axis"));
+  const bool sweep = s.at("sweep").get<bool>();
+  std::vector<double> scratch(exo::swivel_scratch_doubles(m));
+  json out = json::object();
   double sink = 0;
-  for (int i = 0; i < 200; ++i) {  // warm the caches and the branch predictors
-    exo::adapt_request(m, r.subtask, r.context.data(), r.arm.data(), goals, weights.data(),
-                       &reachable, scratch.data());
-    sink += goals[0];
+  for (const bool plain : {false, true}) {
+    out[plain ? "plain" : "pruned"] = time_calls(iterations, [&] {
+      double q4[4];
+      exo::swivel_search(m, q_ref.data(), target.data(), arm.data(), palm.data(), fix, axis,
+                         sweep, q4, scratch.data(), plain);
+      sink += q4[0];
+    });
   }
-  std::vector<double> us(iterations);
-  for (int i = 0; i < iterations; ++i) {
-    const auto t0 = std::chrono::steady_clock::now();
-    exo::adapt_request(m, r.subtask, r.context.data(), r.arm.data(), goals, weights.data(),
-                       &reachable, scratch.data());
-    const auto t1 = std::chrono::steady_clock::now();
-    sink += goals[0];
-    us[i] = std::chrono::duration<double, std::micro>(t1 - t0).count();
-  }
-  std::sort(us.begin(), us.end());
-  auto at = [&](double f) { return us[std::min<std::size_t>(us.size() - 1, f * us.size())]; };
-  json out = {{"median_us", at(0.5)}, {"p99_us", at(0.99)}, {"min_us", us.front()},
-              {"max_us", us.back()}, {"iterations", iterations}, {"request", which},
-              {"checksum", sink}};
+  out["search"] = which;
+  out["checksum"] = sink;
   std::cout << out.dump() << "\n";
   return 0;
 }
@@ -205,18 +252,16 @@ int run(const json& in, const exo::AdaptationModel& m, const std::vector<Row>& r
   }
   out["searches"] = json::array();
   if (in.contains("searches")) {
-    std::vector<double> search_scratch(
-        exo::swivel_scratch_doubles(m.swivel_grid, m.swivel_points));
+    std::vector<double> search_scratch(exo::swivel_scratch_doubles(m));
     for (const auto& s : in.at("searches")) {
       const auto q_ref = numbers(s.at("q_ref"), 5), target = numbers(s.at("target"), 3);
       const auto arm = numbers(s.at("arm"), 2), palm = numbers(s.at("palm_dir"), 3);
       json row = json::object();
       for (const bool plain : {false, true}) {
         double q4[4];
-        exo::swivel_search(q_ref.data(), target.data(), arm.data(), m.limits, palm.data(),
-                           number(s.at("palm_fix")), number(s.at("palm_axis")), m.swivel_grid,
-                           m.swivel_levels, m.swivel_points, s.at("sweep").get<bool>(), q4,
-                           search_scratch.data(), plain);
+        exo::swivel_search(m, q_ref.data(), target.data(), arm.data(), palm.data(),
+                           number(s.at("palm_fix")), number(s.at("palm_axis")),
+                           s.at("sweep").get<bool>(), q4, search_scratch.data(), plain);
         row[plain ? "plain" : "q4"] = out_numbers(q4, 4);
       }
       out["searches"].push_back(row);
@@ -226,9 +271,13 @@ int run(const json& in, const exo::AdaptationModel& m, const std::vector<Row>& r
   if (in.contains("candidates")) {
     for (const auto& c : in.at("candidates")) {
       const auto p = numbers(c.at("p"), 3);
-      const int grid = c.at("grid").get<int>();
-      std::vector<double> gamma(grid + exo::kSwivelSingularCandidates), spacing(gamma.size());
-      const int n = exo::swivel_candidates(p.data(), grid, gamma.data(), spacing.data());
+      exo::AdaptationModel with_grid = m;  // the table (if any) holds m's grid only
+      with_grid.swivel_grid = c.at("grid").get<int>();
+      with_grid.swivel_table = nullptr;
+      std::vector<double> gamma(exo::swivel_candidate_count(with_grid)), spacing(gamma.size());
+      std::vector<double> scratch(2 * std::size_t(with_grid.singular_steps));
+      const int n = exo::swivel_candidates(with_grid, p.data(), gamma.data(), spacing.data(),
+                                           scratch.data());
       out["candidates"].push_back(
           {{"gamma", out_numbers(gamma.data(), n)}, {"spacing", out_numbers(spacing.data(), n)}});
     }
@@ -241,15 +290,20 @@ int run(const json& in, const exo::AdaptationModel& m, const std::vector<Row>& r
 
 int main(int argc, char** argv) {
   if (argc < 2) {
-    std::fprintf(stderr, "usage: %s INPUT.json [--bench N [--request I]]\n", argv[0]);
+    std::fprintf(stderr, "usage: %s INPUT.json [--bench N [--request I]]"
+                         " [--bench-search N [--search I]]\n", argv[0]);
     return 2;
   }
-  int iterations = 0, which = 0;
+  int iterations = 0, search_iterations = 0, which = 0, search = 0;
   for (int i = 2; i < argc; ++i) {
     if (std::strcmp(argv[i], "--bench") == 0 && i + 1 < argc) {
       iterations = std::atoi(argv[++i]);
     } else if (std::strcmp(argv[i], "--request") == 0 && i + 1 < argc) {
       which = std::atoi(argv[++i]);
+    } else if (std::strcmp(argv[i], "--bench-search") == 0 && i + 1 < argc) {
+      search_iterations = std::atoi(argv[++i]);
+    } else if (std::strcmp(argv[i], "--search") == 0 && i + 1 < argc) {
+      search = std::atoi(argv[++i]);
     } else {
       std::fprintf(stderr, "unknown argument %s\n", argv[i]);
       return 2;
@@ -266,6 +320,7 @@ int main(int argc, char** argv) {
     const exo::AdaptationModel m = load_model(in.at("model"), &tables);
     const std::vector<Row> rows = load_requests(in, m);
     if (iterations > 0) return bench(m, rows, iterations, which);
+    if (search_iterations > 0) return bench_search(in, m, search_iterations, search);
     return run(in, m, rows);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "adaptation_check: %s\n", e.what());

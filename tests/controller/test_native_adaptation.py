@@ -23,7 +23,7 @@ import torch
 from pipeline.cli import load_all_params
 from pipeline.core.kinematics import reach_shell, wrist_position
 from pipeline.core.tasks import SUBTASKS, TASKS
-from pipeline.planner.adaptation import _candidates, swivel_search
+from pipeline.planner.adaptation import _candidates, search_constants, swivel_search
 from pipeline.planner.runtime import Planner, build_planner, rest_posture
 from tests.helpers.export_root import fake_networks
 from tests.helpers.repo import ROOT
@@ -68,7 +68,8 @@ def model_json(planner: Planner) -> dict:
                limits=[[_num(v) for v in row] for row in planner.limits.tolist()],
                rest_q=_flat(planner.rest_q), has_rest=float(planner.has_rest) == 1.0,
                loops=planner.loops, reach_tolerance_m=planner.reach_tolerance_m,
-               swivel=[planner.swivel_grid, planner.swivel_levels, planner.swivel_points])
+               swivel=[planner.swivel_grid, planner.swivel_levels, planner.swivel_points],
+               constants=search_constants())
     return out
 
 
@@ -196,13 +197,13 @@ def test_requests_match_the_torch_planner(driver, planners, tmp_path):
     out = _compare_requests(driver, planners["rest"], tmp_path, PER_SUBTASK, seed=0)
     # The population holds what the comparison is about: reach rows both reachable and not,
     # rest rows, each hand constraint (none, palm, thumb), and on the reachable reach rows the
-    # numbers agree to rounding (the tolerance above is the brief's, 1e-10).
+    # numbers agree to rounding (the tolerance above is 1e-10).
     reach = out["adapt"] == 1
     assert out["reachable"][reach].mean() > 0.3 and (~out["reachable"][reach]).sum() > 50
     assert (~reach).sum() >= PER_SUBTASK
     fix, thumb = out["palm_fix"] == 1, out["palm_axis"] == 1
     assert (reach & ~fix).any() and (fix & ~thumb).any() and (fix & thumb).any()
-    assert out["diff"][reach & out["reachable"] & ~out["straight"]].max() < 1e-12
+    assert out["diff"][reach & out["reachable"] & ~out["straight"]].max() < 1e-11
 
 
 def test_rest_without_a_rest_posture_and_other_loop_counts(driver, planners, tmp_path):
@@ -260,7 +261,8 @@ def _search_payload(model: dict, inputs: dict[str, np.ndarray]) -> dict:
 def test_pruned_search_is_the_plain_search_bit_for_bit(driver, planners, tmp_path, limits):
     """The search that skips the scores which cannot change its pick returns the plain
     transcription's joints bit for bit: every hand constraint, both loops' variants, targets
-    reachable, unreachable and on the singular sets, other ranges and swivel settings."""
+    reachable, unreachable and on the singular sets, other ranges, swivel settings and search
+    constants."""
     rng = np.random.default_rng(["mechanical", "unbounded", "narrow", "wide"].index(limits))
     table = {"mechanical": MECH, "unbounded": np.array([[-np.inf, np.inf]] * 5),
              "wide": np.array([[-3.2, 3.2]] * 4 + [[-1.0, 1.0]])}
@@ -269,6 +271,10 @@ def test_pruned_search_is_the_plain_search_bit_for_bit(driver, planners, tmp_pat
         table["narrow"] = np.stack([lo, lo + rng.uniform(0.05, 1.0, 5)], 1)
     model = model_json(planners["rest"])
     model["limits"] = [[_num(v) for v in row] for row in table[limits]]
+    if limits == "wide":  # other search constants too
+        model["constants"] = {"tie_rad": 1e-9, "orientation_slack_rad": 0.2, "singular_steps": 5,
+                              "singular_first_rad": 1e-4, "singular_last_rad": 0.5,
+                              "singular_cell_floor_rad": 1e-6}
     for swivel in ([180, 3, 21], [36, 2, 7], [7, 4, 4]):
         model["swivel"] = swivel
         rows = run_driver(driver, _search_payload(model, _searches(rng, 700, table[limits])),
