@@ -65,3 +65,24 @@ worlds:
       sim.imu.orientation_noise_deg: 0.15
       sim.imu.clock_drift_ppm: 25.0
       sim.timing.drop_rate: 0.01
+  - name: distant-imu-clock
+    # Issue 31: a separate IMU logger started by hand, its clock up to a minute off the NESM's
+    # and drifting like a consumer crystal, recording from 3 s before to 3 s after each NESM
+    # log. On the default ingest settings (a guessed +-1 s window quarantined 19 % of such
+    # trials, blaming the motion).
+    description: IMU clock up to ±60 s off the NESM's, drift ±300 ppm, logger on 3 s either side; default ingest
+    set:
+      seed: 53
+      sim.imu.clock_offset_s: 60.0
+      sim.imu.clock_drift_ppm: 300.0
+      sim.imu.lead_s: 3.0
+  - name: small-volunteer-default-workspace
+    # Issue 31: the 0.29/0.27 m volunteer on the default workspace. At the far pour position
+    # p14 the pour point (2-2) of some repetitions leaves no swivel angle inside the ranges;
+    # simulate plans every trial first and, orientation_feasible being on, drops that position
+    # (simulate.json: workspace.dropped_by_motor_model) instead of stopping mid-run.
+    description: volunteer 0.29/0.27 m on the default workspace (simulate keeps the positions every pose allows)
+    set:
+      seed: 29
+      subject.upper_arm_m: 0.29
+      subject.forearm_m: 0.27

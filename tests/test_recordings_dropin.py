@@ -44,6 +44,7 @@ def _bash(script: str, cwd: Path, lab: Path) -> str:
 
     env = tool_env(cwd)
     env["LAB"] = str(lab)
+    env["DVC_REMOTE"] = str(lab.parent / "lab-dvc-remote")  # the lab's remote: a local folder
     proc = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=3000)
     assert proc.returncode == 0, (f"docs/recordings.md step failed:\n{script}\n--- stdout\n"
@@ -54,7 +55,8 @@ def _bash(script: str, cwd: Path, lab: Path) -> str:
 def test_the_document_has_the_steps_it_promises() -> None:
     steps = "\n".join(doc_steps())
     for command in ("cp -a \"$LAB\"/. data/recordings/", "check-recordings", "dvc add",
-                    "recordings: data/recordings", "dvc repro"):
+                    "dvc remote add --default --force lab \"$DVC_REMOTE\"", "dvc push",
+                    "recordings: data/recordings", "dvc repro", "dvc data status --granular"):
         assert command in steps, command
 
 
@@ -92,6 +94,17 @@ def test_every_recording_byte_is_unchanged(dropped) -> None:
     assert sha256_tree(dropped["lab"]) == dropped["originals"]  # the lab's copy untouched too
     snaps = dropped["snapshots"]
     assert snaps["before_repro"] == snaps["after_repro"]  # dvc repro touched nothing there
+
+
+def test_the_recordings_are_pushed_to_the_lab_remote(dropped) -> None:
+    """Step 3 configures the remote and pushes: a fresh clone pulls every byte back."""
+    repo, tmp = dropped["repo"], dropped["lab"].parent
+    remote = tmp / "lab-dvc-remote"
+    assert sum(1 for p in remote.rglob("*") if p.is_file()) >= len(dropped["originals"])
+    clone = tmp / "clone"
+    run(["git", "clone", "-q", str(repo), str(clone)], tmp)
+    run(["dvc", "pull", "-q", "data/recordings.dvc"], clone)
+    assert sha256_tree(clone / "data/recordings") == dropped["originals"]
 
 
 def test_every_trial_is_ingested_from_the_recordings(dropped) -> None:

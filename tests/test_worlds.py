@@ -7,6 +7,7 @@ import json
 import pytest
 import yaml
 
+from pipeline.cli import validate_all_params
 from pipeline.core.errors import ParamsError
 from pipeline.worlds import (
     World,
@@ -48,6 +49,32 @@ def test_the_declared_worlds_span_the_issue_ranges() -> None:
     p0 = params["sim"]["motor"]["grasp_pause_s"]
     assert min(pause) < p0 < max(pause)
     assert len({w.set.get("seed", params["seed"]) for w in worlds}) == len(worlds)
+
+
+@pytest.mark.parametrize("world", load_worlds(ROOT / "worlds.yaml"), ids=lambda w: w.name)
+def test_every_world_is_a_valid_params_file(world: World) -> None:
+    """Each world's overrides applied to params.yaml pass the validation every stage runs first
+    (a value out of range would refuse the world's first stage, not the sweep)."""
+    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    for key, value in world.set.items():
+        node = params
+        *parents, leaf = key.split(".")
+        for part in parents:
+            node = node[part]
+        node[leaf] = value
+    validate_all_params(params)
+
+
+def test_the_issue_31_worlds_are_declared() -> None:
+    """A rig with a distant IMU clock on the default ingest settings; the 0.29/0.27 m volunteer
+    on the default workspace."""
+    worlds = {w.name: w for w in load_worlds(ROOT / "worlds.yaml")}
+    clock = worlds["distant-imu-clock"].set
+    assert clock["sim.imu.clock_offset_s"] >= 60 and clock["sim.imu.clock_drift_ppm"] >= 300
+    assert not any(k.startswith("ingest.") for k in clock)
+    small = worlds["small-volunteer-default-workspace"].set
+    assert (small["subject.upper_arm_m"], small["subject.forearm_m"]) == (0.29, 0.27)
+    assert not any(k.startswith("protocol.") for k in small)
 
 
 def test_an_override_of_a_missing_key_is_refused() -> None:

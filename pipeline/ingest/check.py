@@ -5,6 +5,11 @@ ingest runs first (`pipeline.ingest.manifest`), on `paths.recordings` of the par
 another folder given with ``--recordings``). Prints a summary and exits 0 when the folder meets
 the contract; otherwise raises `ManifestError` (one line per violation, each naming file, row and
 column; ``python -m pipeline`` turns it into exit code 2). Reads only; writes nothing.
+
+It also refuses (exit 2) while ``paths.sim`` holds files `simulate` did not write
+(`pipeline.core.simfolder`): a lab session dropped into ``data/sim/`` would pass the manifest
+check and be deleted by the next ``dvc repro``. ``--sim-only`` runs that check alone (``make
+repro`` runs it before ``dvc repro``; an absent ``data/sim/`` passes).
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from pathlib import Path
 
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.readonly import read_only
+from pipeline.core.simfolder import refuse_foreign
 from pipeline.ingest.errors import ManifestError
 from pipeline.ingest.manifest import check_recordings
 from pipeline.ingest.params import SECTIONS
@@ -28,8 +34,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--recordings", default=None,
                         help="folder to check (default: paths.recordings of the params file)")
+    parser.add_argument("--sim-only", action="store_true",
+                        help="only check that paths.sim holds nothing simulate did not write")
     args = parser.parse_args(argv)
     params = load_params(args.params, stage_sections(PARAMS, SECTIONS))
+    sim = params.paths["sim"]
+    suggested = ("data/recordings" if params.paths.simulated
+                 else str(params.paths.recordings))
+    with read_only(sim):
+        refuse_foreign(params.paths.sim, suggested)
+    if args.sim_only:
+        print(f"{params.paths.sim}: holds only what simulate wrote"
+              if sim.is_dir() else f"{params.paths.sim}: not simulated yet")
+        return 0
     root = Path(args.recordings) if args.recordings else params.paths["recordings"]
     with read_only(root):
         check = check_recordings(root, params.ingest)

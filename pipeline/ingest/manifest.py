@@ -34,6 +34,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import pandas as pd
 
+from pipeline.core.sqlite_uri import uri_unsafe_chars
 from pipeline.core.tasks import TASKS, object_columns
 from pipeline.ingest.params import IngestParams
 
@@ -176,8 +177,9 @@ def check_recordings(root: Path | str, cfg: IngestParams) -> ManifestCheck:
         return ManifestCheck(root, path, empty, [Violation(str(root), None, None,
                                                            "recordings folder not found")])
     if not path.is_file():
-        return ManifestCheck(root, path, empty, [Violation(rel, None, None,
-                                                           "trial manifest not found")])
+        return ManifestCheck(root, path, empty, [Violation(
+            rel, None, None, f"trial manifest not found (ingest.manifest.file = "
+                             f"{cfg.manifest.file!r})")])
     root_real = os.path.realpath(root)
     try:
         text = path.read_bytes().decode("utf-8-sig")
@@ -199,7 +201,8 @@ def check_recordings(root: Path | str, cfg: IngestParams) -> ManifestCheck:
     missing = [c for c in required if c not in header]
     if missing:
         violations.append(Violation(rel, 1, None, f"missing columns {missing} "
-                                    f"(has {header})"))
+                                    f"(has {header}; ingest.manifest.columns lists those "
+                                    "required)"))
         return ManifestCheck(root, path, empty, violations)
     col = {name: header.index(name) for name in header}
     lo_ua, hi_ua = cfg.manifest.upper_arm_range_m
@@ -283,6 +286,15 @@ def check_recordings(root: Path | str, cfg: IngestParams) -> ManifestCheck:
                 fail(name, why)
                 continue
             real = os.path.realpath(root / p)
+            if name == "nesm_path" and os.path.isdir(real):
+                # The folder is reached through a clean symlink (pipeline.core.sqlite_uri); a
+                # storage file's own name is written in metadata.yaml and cannot be aliased.
+                for db in sorted(Path(real).glob("*.db3")):
+                    if uri_unsafe_chars(db.name):
+                        fail(name, f"the bag's storage file {db.name!r} holds "
+                             f"{' '.join(repr(c) for c in uri_unsafe_chars(db.name))}, which "
+                             "SQLite's file: URI misreads (rosbags does not escape it): rename "
+                             "the file and its entry in metadata.yaml")
             if real in files:
                 other_line, other_col = files[real]
                 fail(name, f"{p!r} is also the {other_col} of line {other_line} (one recording "

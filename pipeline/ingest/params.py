@@ -173,8 +173,12 @@ class ClockParams(Section):
     """IMU-to-NESM clock estimation (see `pipeline.ingest.clock`)."""
 
     grid_hz: float = Field(default=200.0, ge=20.0, le=2000.0)
-    max_offset_s: float = Field(default=1.0, gt=0.0, le=30.0)
-    max_drift_ppm: float = Field(default=100.0, ge=0.0, le=5000.0)
+    # None: every offset at which the IMU log covers the NESM trial (separate loggers started by
+    # hand are seconds to minutes apart, or a wrong epoch); a number bounds |offset| [s].
+    max_offset_s: float | None = Field(default=None, gt=0.0)
+    # Consumer IMU crystals are specified at up to a few hundred ppm (+-300 ppm covered with
+    # room for the slope's own estimation error); a steeper slope is noise, not a clock.
+    max_drift_ppm: float = Field(default=500.0, ge=0.0, le=5000.0)
     window_s: float = Field(default=4.0, gt=0.5)
     max_local_lag_s: float = Field(default=0.02, gt=0.0)
     min_correlation: float = Field(default=0.6, gt=0.0, lt=1.0)

@@ -33,7 +33,7 @@ Pure: decoded recordings and limits in, nothing out but an exception.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,6 +42,21 @@ from pipeline.ingest.params import Plausibility
 from pipeline.ingest.readers import ImuRecording, NesmRecording, Stream
 
 __all__ = ["RULES", "PlausibilityLimits", "check_imu", "check_nesm"]
+
+# The ingest.plausibility keys that bound each rule (named in its reasons).
+RULE_KEYS: dict[str, tuple[str, ...]] = {
+    "joint_range": ("joint_margin_deg",),
+    "joint_speed": ("max_joint_speed_deg_s",),
+    "joint_jump": ("max_joint_speed_deg_s", "step_tolerance_deg"),
+    "position_velocity": ("step_tolerance_deg", "consistency_max_dt_s"),
+    "velocity_difference": ("velocity_tolerance_deg_s", "velocity_window_s"),
+    "imu_gyro_range": ("imu_gyro_range_deg_s",),
+    "imu_accel_range": ("imu_accel_range_m_s2",),
+    "quaternion_norm": ("quaternion_norm_tolerance",),
+    "object_jump": ("max_object_speed_m_s",),
+    "stamp_latency": ("max_latency_jitter_s",),
+    "stamp_order": ("max_reorder_s",),
+}
 
 RULES = ("joint_range", "joint_speed", "joint_jump", "position_velocity", "velocity_difference",
          "imu_gyro_range",
@@ -68,6 +83,17 @@ class PlausibilityLimits:
     quaternion_norm_tolerance: float
     max_object_speed_m_s: float
     max_latency_jitter_s: float
+    # The ingest.plausibility values the bounds come from (key -> value), for the reasons.
+    settings: dict[str, float] = field(default_factory=dict)
+
+    def keys(self, rule: str) -> str:
+        """The params keys that bound `rule`, with their values (what a rig would change)."""
+        names = RULE_KEYS.get(rule, ())
+        text = ", ".join(f"ingest.plausibility.{k} = {self.settings[k]:g}" for k in names
+                         if k in self.settings)
+        if rule == "joint_range":
+            text = "limits.mechanical_deg" + (f" + {text}" if text else "")
+        return text
 
     @classmethod
     def from_params(cls, mechanical_rad: np.ndarray, p: Plausibility) -> PlausibilityLimits:
@@ -85,6 +111,7 @@ class PlausibilityLimits:
             quaternion_norm_tolerance=p.quaternion_norm_tolerance,
             max_object_speed_m_s=p.max_object_speed_m_s,
             max_latency_jitter_s=p.max_latency_jitter_s,
+            settings={k: float(v) for k, v in p.model_dump().items()},
         )
 
 
@@ -101,10 +128,13 @@ def _deg(x: float) -> float:
         return float(np.rad2deg(x))
 
 
-def _fail(file: str, stream: Stream, k: int, rule: str, what: str) -> RecordingError:
+def _fail(file: str, stream: Stream, k: int, rule: str, what: str,
+          limits: PlausibilityLimits) -> RecordingError:
     t = (int(stream.stamp_ns[k]) - int(stream.stamp_ns[0])) / 1e9
-    return RecordingError(file, f"implausible sample {k} at {t:.4f} s into the stream: {what}",
-                          stream.topic, int(stream.stamp_ns[k]), rule=rule)
+    keys = limits.keys(rule)
+    bound = f" [bound: {keys}]" if keys else ""
+    return RecordingError(file, f"implausible sample {k} at {t:.4f} s into the stream: "
+                          f"{what}{bound}", stream.topic, int(stream.stamp_ns[k]), rule=rule)
 
 
 def _latency(file: str, stream: Stream, limits: PlausibilityLimits) -> None:
@@ -115,7 +145,8 @@ def _latency(file: str, stream: Stream, limits: PlausibilityLimits) -> None:
         k = int(np.argmax(bad))
         raise _fail(file, stream, k, "stamp_latency",
                     f"log time - stamp = {lag[k]:+.6f} s, {off[k]:.3f} s from the stream's median "
-                    f"{np.median(lag):+.6f} s (> {limits.max_latency_jitter_s} s: a corrupt stamp)")
+                    f"{np.median(lag):+.6f} s (> {limits.max_latency_jitter_s} s: a corrupt stamp)",
+                    limits)
 
 
 def check_joints(file: str, stream: Stream, names: list[str], limits: PlausibilityLimits) -> None:
@@ -127,14 +158,14 @@ def check_joints(file: str, stream: Stream, names: list[str], limits: Plausibili
         k, j = hit
         raise _fail(file, stream, k, "joint_range",
                     f"{names[j]} = {_deg(q[k, j]):.3f} deg outside its mechanical range "
-                    f"+ margin [{_deg(lo[j]):.1f}, {_deg(hi[j]):.1f}] deg")
+                    f"+ margin [{_deg(lo[j]):.1f}, {_deg(hi[j]):.1f}] deg", limits)
     vmax = limits.max_joint_speed_rad_s
     hit = _first(np.abs(v) > vmax)
     if hit:
         k, j = hit
         raise _fail(file, stream, k, "joint_speed",
                     f"{names[j]} velocity {_deg(v[k, j]):.1f} deg/s beyond "
-                    f"+-{_deg(vmax):.0f} deg/s")
+                    f"+-{_deg(vmax):.0f} deg/s", limits)
     if q.shape[0] < 2:
         return
     dt = np.diff(stream.stamp_ns)[:, None] / 1e9  # > 0: sorted, de-duplicated
@@ -146,7 +177,7 @@ def check_joints(file: str, stream: Stream, names: list[str], limits: Plausibili
         raise _fail(file, stream, k + 1, "joint_jump",
                     f"{names[j]} moved {_deg(dq[k, j]):+.3f} deg in {dt[k, 0] * 1e3:.2f} ms "
                     f"(at most {_deg(vmax * dt[k, 0] + tol):.3f} deg at "
-                    f"{_deg(vmax):.0f} deg/s)")
+                    f"{_deg(vmax):.0f} deg/s)", limits)
     residual = dq - 0.5 * (v[1:] + v[:-1]) * dt  # trapezoid rule
     hit = _first((np.abs(residual) > tol) & (dt <= limits.consistency_max_dt_s))
     if hit:
@@ -155,7 +186,7 @@ def check_joints(file: str, stream: Stream, names: list[str], limits: Plausibili
                     f"{names[j]} moved {_deg(dq[k, j]):+.4f} deg in {dt[k, 0] * 1e3:.2f} ms "
                     f"but its velocities integrate to "
                     f"{_deg(dq[k, j] - residual[k, j]):+.4f} deg (difference "
-                    f"{_deg(residual[k, j]):+.4f} > {_deg(tol):.2f} deg)")
+                    f"{_deg(residual[k, j]):+.4f} > {_deg(tol):.2f} deg)", limits)
     # Each velocity against the positions around it: central differences inside, one-sided at
     # the ends (a glitch in one velocity sample moves the trapezoid sum by only v dt / 2). The
     # difference spans about `velocity_window_s` (at least the neighbours): stamp jitter and
@@ -180,7 +211,7 @@ def check_joints(file: str, stream: Stream, names: list[str], limits: Plausibili
         raise _fail(file, stream, k, "velocity_difference",
                     f"{names[j]} velocity {_deg(v[k, j]):+.1f} deg/s but its positions move at "
                     f"{_deg(slope[k, j]):+.1f} deg/s (difference {_deg(miss[k, j]):.1f} > "
-                    f"{_deg(limits.velocity_tolerance_rad_s):.0f} deg/s)")
+                    f"{_deg(limits.velocity_tolerance_rad_s):.0f} deg/s)", limits)
     _latency(file, stream, limits)
 
 
@@ -191,7 +222,7 @@ def _quaternions(file: str, stream: Stream, limits: PlausibilityLimits) -> None:
         k = int(np.argmax(bad))
         raise _fail(file, stream, k, "quaternion_norm",
                     f"orientation quaternion of norm {norm[k]:.6f} (tolerance "
-                    f"{limits.quaternion_norm_tolerance:g})")
+                    f"{limits.quaternion_norm_tolerance:g})", limits)
 
 
 def check_nesm(nesm: NesmRecording, limits: PlausibilityLimits) -> None:
@@ -214,7 +245,7 @@ def check_nesm(nesm: NesmRecording, limits: PlausibilityLimits) -> None:
                 k = int(np.argmax(bad))
                 raise _fail(nesm.path, stream, k + 1, "object_jump",
                             f"{obj} moved {speed[k] * dt[k]:.3f} m in {dt[k] * 1e3:.1f} ms "
-                            f"({speed[k]:.1f} m/s > {limits.max_object_speed_m_s} m/s)")
+                            f"({speed[k]:.1f} m/s > {limits.max_object_speed_m_s} m/s)", limits)
         _latency(nesm.path, stream, limits)
 
 
@@ -237,6 +268,7 @@ def check_imu(imu: ImuRecording, limits: PlausibilityLimits) -> None:
                 k, axis = hit
                 raise _fail(imu.path, stream, k, rule,
                             f"{key}.{'xyz'[axis]} = {stream.fields[key][k, axis] * scale:.1f} "
-                            f"{unit} beyond the sensor's full range +-{bound * scale:.0f} {unit}")
+                            f"{unit} beyond the sensor's full range +-{bound * scale:.0f} {unit}",
+                            limits)
         _quaternions(imu.path, stream, limits)
         _latency(imu.path, stream, limits)

@@ -16,6 +16,7 @@ Library code: paths come in as arguments, topic names and types from the params 
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -25,8 +26,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.readonly import RecordingsWriteRefused
+from pipeline.core.sqlite_uri import uri_safe_dir, uri_unsafe_chars
 from pipeline.ingest import bulk
-from pipeline.ingest.errors import RecordingError
+from pipeline.ingest.errors import WHOLE_FILE, RecordingError
 from pipeline.ingest.mcap_chunks import McapChunkError, read_channels
 from pipeline.ingest.params import IngestParams
 
@@ -48,11 +50,19 @@ class QuarantineReason:
     topic: str | None
     time_ns: int | None
     reason: str
-    rule: str | None = None  # the plausibility/integrity rule, where one failed
+    rule: str  # the plausibility, integrity, alignment or manifest rule that failed
+    # "t=<ns>" of the offending sample (time_ns), or "whole file" for a reason about the file
+    # as a whole; filled from time_ns when left empty.
+    at: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.at:
+            object.__setattr__(self, "at", WHOLE_FILE if self.time_ns is None
+                               else f"t={self.time_ns}")
 
     @classmethod
     def from_error(cls, trial_id: str | None, err: RecordingError) -> QuarantineReason:
-        return cls(trial_id, err.file, err.topic, err.time_ns, err.reason, err.rule)
+        return cls(trial_id, err.file, err.topic, err.time_ns, err.reason, err.rule, err.at)
 
 
 @dataclass
@@ -111,18 +121,20 @@ def detect_format(path: str | Path) -> str:
     """``ros1`` | ``ros2_sqlite3`` | ``ros2_mcap`` from the path; `RecordingError` otherwise."""
     path = Path(path)
     if not path.exists():
-        raise RecordingError(path, "recording does not exist")
+        raise RecordingError(path, "recording does not exist", rule="missing_file")
     if path.is_file():
         fmt = {".bag": "ros1", ".db3": "ros2_sqlite3", ".mcap": "ros2_mcap"}.get(path.suffix)
         if fmt is None:
-            raise RecordingError(path, f"unknown recording format (suffix {path.suffix!r})")
+            raise RecordingError(path, f"unknown recording format (suffix {path.suffix!r}; "
+                                 ".bag, .db3 or .mcap)", rule="format")
         return fmt
     storage = {p.suffix for p in path.iterdir()}
     if ".mcap" in storage:
         return "ros2_mcap"
     if ".db3" in storage:
         return "ros2_sqlite3"
-    raise RecordingError(path, f"bag directory holds no .db3 or .mcap storage ({sorted(storage)})")
+    raise RecordingError(path, f"bag directory holds no .db3 or .mcap storage ({sorted(storage)})",
+                         rule="format")
 
 
 # --------------------------------------------------------------------------- stream checks
@@ -147,7 +159,8 @@ def _finish_stream(file: str, topic: str, stamp: np.ndarray, log: np.ndarray,
         if -steps[worst] > max_reorder_ns:
             raise RecordingError(file, f"header stamps go backwards by {-steps[worst] / 1e9:.6f} s "
                                  f"(from {int(stamp[worst])} to {int(stamp[worst + 1])} ns; "
-                                 f"transport reorders stay within {max_reorder_ns / 1e9:g} s)",
+                                 "transport reorders stay within ingest.plausibility."
+                                 f"max_reorder_s = {max_reorder_ns / 1e9:g} s)",
                                  topic, int(stamp[worst + 1]), rule="stamp_order")
         n_reordered = int(back.size)  # transport jitter reorders arrivals; stamps are the truth
     order = np.argsort(stamp, kind="stable")
@@ -233,14 +246,14 @@ def decode_topic(file: str, topic: str, kind: str, raws: list[bytes], log_ns: np
                 names_seen = names
             elif names != names_seen:
                 raise RecordingError(file, f"joint names change from {names_seen} to {names}",
-                                     topic, int(stamps[i]))
+                                     topic, int(stamps[i]), rule="layout")
             for k in keep:
                 cols[k].append(values[k])
         try:
             fields = {k: np.vstack(v) if v else np.empty((0, 0)) for k, v in cols.items()}
         except ValueError as exc:
             raise RecordingError(file, f"array lengths change between messages: {exc}",
-                                 topic) from None
+                                 topic, rule="layout") from None
         return stamps, fields, names_seen or []
     names = groups[0].strings.get("name", [])
     shapes = {k: groups[0].arrays[k].shape[1] for k in keep}
@@ -250,7 +263,7 @@ def decode_topic(file: str, topic: str, kind: str, raws: list[bytes], log_ns: np
             t = int(g.stamp_ns[0])
             raise RecordingError(file, f"message layout changes: names {g.strings.get('name')} "
                                  f"vs {names}, sizes {[g.arrays[k].shape[1] for k in keep]} vs "
-                                 f"{list(shapes.values())}", topic, t)
+                                 f"{list(shapes.values())}", topic, t, rule="layout")
     stamps = np.empty(n, np.int64)
     fields = {k: np.empty((n, shapes[k])) for k in keep}
     for g in groups:
@@ -268,7 +281,8 @@ def decode_topic(file: str, topic: str, kind: str, raws: list[bytes], log_ns: np
                 np.array_equal(values[k], fields[k][p], equal_nan=True) for k in keep)
             if not same:
                 raise RecordingError(file, "bulk decoder disagrees with the library "
-                                     f"deserialiser on message {p}", topic, stamp)
+                                     f"deserialiser on message {p}", topic, stamp,
+                                     rule="decoder")
     return stamps, fields, names
 
 
@@ -305,7 +319,8 @@ def read_nesm(path: str | Path, cfg: IngestParams, objects: Sequence[str],
     except (RecordingError, RecordingsWriteRefused):  # a refused write is a bug, not data
         raise
     except Exception as exc:  # rosbags, apsw, lz4, struct...: all become a reason
-        raise RecordingError(path, f"{fmt} reader failed: {type(exc).__name__}: {exc}") from None
+        raise RecordingError(path, f"{fmt} reader failed: {type(exc).__name__}: {exc}",
+                             rule="unreadable") from None
 
 
 @dataclass
@@ -325,6 +340,11 @@ def _open_bag(path: Path, fmt: str) -> Iterator[_Bag]:
     ``roslib/Header``), rosbags' ROS 1 reader with the Noetic definitions (same wire format)."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
+    if fmt == "ros2_sqlite3" and uri_unsafe_chars(os.path.realpath(path)):
+        # rosbags builds the SQLite URI unescaped: open the bag through a clean symlink.
+        with uri_safe_dir(path) as safe, _open_bag(safe, "ros2_aliased") as bag:
+            yield bag
+        return
     reader = AnyReader([path])
     legacy = None
     try:
@@ -351,6 +371,15 @@ def _open_bag(path: Path, fmt: str) -> Iterator[_Bag]:
         low.close()
 
 
+def _topic_key(topic: str, cfg: IngestParams) -> str:
+    """The ``ingest.topics`` key that names `topic`, with its value (a rig with other names
+    sets it there)."""
+    for key in ("joint_states", "events"):
+        if getattr(cfg.topics, key) == topic:
+            return f"{key} = {topic!r}"
+    return f"object_pose = {cfg.topics.object_pose!r}"
+
+
 def _read_nesm(path: Path, fmt: str, cfg: IngestParams, objects: Sequence[str],
                max_reorder_ns: int) -> NesmRecording:
     topics = cfg.topics
@@ -364,7 +393,9 @@ def _read_nesm(path: Path, fmt: str, cfg: IngestParams, objects: Sequence[str],
         for topic in required:
             if topic not in present:
                 raise RecordingError(file, f"required topic missing (topics present: "
-                                     f"{sorted(present)})", topic)
+                                     f"{sorted(present)}; the name is set by "
+                                     f"ingest.topics.{_topic_key(topic, cfg)})", topic,
+                                     rule="topic_missing")
         conns = []
         for topic, kind in wanted.items():
             for conn in (c for c in reader.connections if c.topic == topic):
@@ -372,7 +403,8 @@ def _read_nesm(path: Path, fmt: str, cfg: IngestParams, objects: Sequence[str],
                 if got != kind:
                     expected = getattr(cfg.msgtypes, kind)
                     raise RecordingError(file, f"message type {conn.msgtype!r} is not one of "
-                                         f"{expected}", topic)
+                                         f"ingest.msgtypes.{kind} = {expected}", topic,
+                                         rule="message_type")
                 conns.append(conn)
         raws: dict[str, list[bytes]] = {t: [] for t in wanted}
         logs: dict[str, list[int]] = {t: [] for t in wanted}
@@ -384,10 +416,12 @@ def _read_nesm(path: Path, fmt: str, cfg: IngestParams, objects: Sequence[str],
             expected = sum(c.msgcount for c in conns if c.topic == topic)
             if topic in present and counts[topic] != expected:
                 raise RecordingError(file, f"read {counts[topic]} messages but the recording's "
-                                     f"index/metadata counts {expected}", topic)
+                                     f"index/metadata counts {expected}", topic,
+                                     rule="message_count")
         for topic in required:
             if counts[topic] == 0:
-                raise RecordingError(file, "required topic has no messages", topic)
+                raise RecordingError(file, "required topic has no messages", topic,
+                                     rule="topic_empty")
         ros1 = not reader.is2
         typ = {c.topic: c.msgtype for c in conns}
         stores = {}
@@ -430,7 +464,8 @@ def _reorder_joints(file: str, topic: str, names: list[str], fields: dict[str, n
     t0 = int(stamps[0]) if stamps.size else None
     if sorted(names) != sorted(expected):
         raise RecordingError(file, f"joint names {names} do not match the configured "
-                             f"{list(expected)}", topic, t0)
+                             f"ingest.joint_names = {list(expected)}", topic, t0,
+                             rule="joint_names")
     order = [names.index(j) for j in expected]
     out = {}
     for key, values in fields.items():
@@ -439,7 +474,7 @@ def _reorder_joints(file: str, topic: str, names: list[str], fields: dict[str, n
                 out[key] = np.zeros((values.shape[0], len(names)))
                 continue
             raise RecordingError(file, f"JointState.{key} has {values.shape[1]} entries for "
-                                 f"{len(names)} joint names", topic, t0)
+                                 f"{len(names)} joint names", topic, t0, rule="layout")
         out[key] = values[:, order]
     return out
 
@@ -459,7 +494,7 @@ def read_imu(path: str | Path, cfg: IngestParams, max_reorder_ns: int | None = N
     """
     path = Path(path)
     if not path.is_file():
-        raise RecordingError(path, "IMU log does not exist")
+        raise RecordingError(path, "IMU log does not exist", rule="missing_file")
     try:
         return _read_imu(path, cfg, _reorder_ns(cfg, max_reorder_ns))
     except (RecordingError, RecordingsWriteRefused):  # a refused write is a bug, not data
@@ -467,7 +502,7 @@ def read_imu(path: str | Path, cfg: IngestParams, max_reorder_ns: int | None = N
     except Exception as exc:
         salvage = salvage_mcap(path)
         raise RecordingError(path, f"MCAP reader failed: {type(exc).__name__}: {exc}; "
-                             f"{salvage}") from None
+                             f"{salvage}", rule="unreadable") from None
 
 
 def salvage_mcap(path: str | Path) -> str:
@@ -507,28 +542,30 @@ def _read_imu(path: Path, cfg: IngestParams, max_reorder_ns: int) -> ImuRecordin
         summary = reader.get_summary()
         if summary is None or summary.statistics is None:
             raise RecordingError(file, f"MCAP has no summary/statistics (truncated or never "
-                                 f"finished); {salvage_mcap(path)}")
+                                 f"finished); {salvage_mcap(path)}", rule="truncated")
         by_topic = {c.topic: c for c in summary.channels.values()}
         for seg, topic in topics.items():
             if topic not in by_topic:
                 raise RecordingError(file, f"required {seg} IMU topic missing (topics present: "
-                                     f"{sorted(by_topic)})", topic)
+                                     f"{sorted(by_topic)}; the name is set by "
+                                     f"ingest.topics.imu_{seg})", topic, rule="topic_missing")
             chan = by_topic[topic]
             schema = summary.schemas.get(chan.schema_id)
             name = schema.name if schema else None
             if name not in cfg.msgtypes.imu:
                 raise RecordingError(file, f"message type {name!r} is not one of "
-                                     f"{cfg.msgtypes.imu}", topic)
+                                     f"ingest.msgtypes.imu = {cfg.msgtypes.imu}", topic,
+                                     rule="message_type")
             if chan.message_encoding != "cdr":
                 raise RecordingError(file, f"message encoding {chan.message_encoding!r} is not "
-                                     "cdr", topic)
+                                     "cdr", topic, rule="message_encoding")
         raws: dict[str, list[bytes]] = {t: [] for t in topics.values()}
         logs: dict[str, list[int]] = {t: [] for t in topics.values()}
         ids = {by_topic[t].id: t for t in topics.values()}
         try:
             chunked = read_channels(f, summary, ids, validate_crcs=True)
         except McapChunkError as exc:
-            raise RecordingError(file, f"{exc}; {salvage_mcap(path)}") from None
+            raise RecordingError(file, f"{exc}; {salvage_mcap(path)}", rule="chunk") from None
         if chunked is not None:
             for cid, topic in ids.items():
                 raws[topic], logs[topic] = chunked[0][cid], chunked[1][cid]
@@ -543,9 +580,11 @@ def _read_imu(path: Path, cfg: IngestParams, max_reorder_ns: int) -> ImuRecordin
             expected = stats.get(by_topic[topic].id, 0)
             if counts[topic] != expected:
                 raise RecordingError(file, f"read {counts[topic]} messages but the summary counts "
-                                     f"{expected}; {salvage_mcap(path)}", topic)
+                                     f"{expected}; {salvage_mcap(path)}", topic,
+                                     rule="message_count")
             if counts[topic] == 0:
-                raise RecordingError(file, "required IMU topic has no messages", topic)
+                raise RecordingError(file, "required IMU topic has no messages", topic,
+                                     rule="topic_empty")
         streams = {}
         for seg, topic in topics.items():
             chan = by_topic[topic]
@@ -555,7 +594,8 @@ def _read_imu(path: Path, cfg: IngestParams, max_reorder_ns: int) -> ImuRecordin
                 _MCAP_DECODERS[key] = DecoderFactory().decoder_for(chan.message_encoding, schema)
             decoder = _MCAP_DECODERS[key]
             if decoder is None:
-                raise RecordingError(file, "no ROS 2 decoder for the channel's schema", topic)
+                raise RecordingError(file, "no ROS 2 decoder for the channel's schema", topic,
+                                     rule="decoder")
             st, fl, _ = decode_topic(file, topic, "imu", raws[topic],
                                      np.asarray(logs[topic], np.int64), False, decoder,
                                      cfg.verify_samples)

@@ -423,7 +423,7 @@ def _ingest(params, raw: Path, out: Path, manifest: pd.DataFrame,
         "trials_out": n_out,
         "quarantined": n_quarantined,
         "quarantined_fraction": fraction,
-        "quarantined_by_rule": dict(Counter(r.rule or "unspecified" for r in reasons)),
+        "quarantined_by_rule": dict(Counter(r.rule for r in reasons)),
         "formats": dict(Counter(episodes_df["source_format"])) if n_out else {},
         "messages": {
             "read": int(sum(m["messages"] for m in metrics_rows)),

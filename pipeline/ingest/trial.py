@@ -90,7 +90,7 @@ def assemble_trial(nesm: NesmRecording, imu_rec: ImuRecording, cfg: IngestParams
     try:
         est = clock.estimate_clock(t_js, speed_nesm, t_fa, np.linalg.norm(gyro, axis=1),
                                    c.grid_hz, c.max_offset_s, c.max_drift_ppm, c.window_s,
-                                   c.max_local_lag_s, c.min_correlation)
+                                   c.max_local_lag_s, c.min_correlation, cfg.max_gap_s)
         # Second pass without the gyro bias, read off the still pose the first pass located:
         # a bias distorts |ω| most where the motion is slow, which shifts the local lags.
         t_still = est.to_nesm(t_fa)
@@ -99,26 +99,31 @@ def assemble_trial(nesm: NesmRecording, imu_rec: ImuRecording, cfg: IngestParams
             unbiased = np.linalg.norm(gyro - gyro[still].mean(axis=0), axis=1)
             est = clock.estimate_clock(t_js, speed_nesm, t_fa, unbiased, c.grid_hz,
                                        c.max_offset_s, c.max_drift_ppm, c.window_s,
-                                       c.max_local_lag_s, c.min_correlation)
+                                       c.max_local_lag_s, c.min_correlation, cfg.max_gap_s)
     except clock.ClockAlignmentError as exc:
         # Blame the log the failure lies in: a NESM stream without usable speed is not the IMU's.
         file, topic = (nesm.path, js.topic) if exc.side == "nesm" else (imu_rec.path, fa.topic)
         raise RecordingError(file, f"IMU log cannot be aligned to the NESM log: {exc}",
-                             topic) from None
+                             topic, rule=exc.rule) from None
 
     on_grid: dict[str, dict[str, np.ndarray]] = {}
     for seg, stream in (("forearm", fa), ("hand", hand)):
         t_seg = est.to_nesm((stream.stamp_ns - t0) / 1e9)
         if t_seg[0] > grid[0] + cfg.max_gap_s or t_seg[-1] < grid[-1] - cfg.max_gap_s:
             raise RecordingError(imu_rec.path, f"IMU log covers {t_seg[0]:.2f}..{t_seg[-1]:.2f} s "
-                                 f"of the NESM trial 0..{grid[-1]:.2f} s", stream.topic)
+                                 f"of the NESM trial 0..{grid[-1]:.2f} s after the clock "
+                                 f"alignment (offset {est.offset_s:+.3f} s): more than "
+                                 f"ingest.max_gap_s = {cfg.max_gap_s:g} s of the trial has no "
+                                 "IMU data", stream.topic, rule="imu_coverage")
         inside = np.clip(grid, t_seg[0], t_seg[-1])
         quat = stream.fields["orientation"]
         norms = np.linalg.norm(quat, axis=1)
-        if np.any(np.abs(norms - 1.0) > 1e-3):
+        tol = cfg.plausibility.quaternion_norm_tolerance
+        if np.any(np.abs(norms - 1.0) > tol):
             k = int(np.argmax(np.abs(norms - 1.0)))
-            raise RecordingError(imu_rec.path, f"orientation quaternion of norm {norms[k]:.4f}",
-                                 stream.topic, int(stream.stamp_ns[k]))
+            raise RecordingError(imu_rec.path, f"orientation quaternion of norm {norms[k]:.4f} "
+                                 f"(ingest.plausibility.quaternion_norm_tolerance = {tol:g})",
+                                 stream.topic, int(stream.stamp_ns[k]), rule="quaternion_norm")
         rot = Slerp(t_seg, Rotation.from_quat(quat))(inside)
         on_grid[seg] = {
             "quat": rot.as_quat(),
@@ -152,7 +157,9 @@ def assemble_trial(nesm: NesmRecording, imu_rec: ImuRecording, cfg: IngestParams
             wps_still, np.asarray(cfg.imu.forearm_axis_in_hand_sensor), noise,
             cfg.imu.kalman_backend)
     except imu.ImuAlignmentError as exc:
-        raise RecordingError(imu_rec.path, f"prono-supination: {exc}", hand.topic) from None
+        raise RecordingError(imu_rec.path, f"prono-supination: {exc} (the still pose is the "
+                             f"trial's first ingest.imu.still_s = {cfg.imu.still_s:g} s)",
+                             hand.topic, rule="wps_estimate") from None
 
     cols: dict[str, np.ndarray] = {"t": grid}
     for k, name in enumerate(kin.NESM_JOINTS):

@@ -29,10 +29,11 @@ Rollout maps: stored without padding, optionally float32
 after the other along its last axis (subtask i: positions at columns ``map_offset[i] + j``, then
 velocities at ``map_offset[i] + n_valid[i] + j``, j < n_valid[i]), so no sample past a subtask's
 end is stored; a request gathers its columns with the sample index held at n_valid − 1. The maps
-may be stored as float32 (`maps_dtype`, half the bytes to stream per plan) while every product and
-sum runs in float64: the rollout is then within ~2e-7 rad of the float64 maps unless the range
-guard binds, which amplifies that rounding (measured up to 1.25e-5 rad); so the artifact stores
-float64 by default (`export.maps_dtype`, docs/artifact.md "Rollout maps: why not float32").
+may be stored as float32 (`maps_dtype`) while every product and sum runs in float64: the rollout
+is then within ~2e-7 rad of the float64 maps unless the range guard binds, which amplifies that
+rounding. The stages use float64. (What leaves the project is not these maps but the
+description of `pipeline.planner.description`, whose runtime integrates the same DMP by the
+exact recurrence of its integrator: docs/artifact.md.)
 
 Adaptation: the swivel search is the default
 --------------------------------------------
@@ -1073,7 +1074,7 @@ def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
                         maps_dtype: torch.dtype = DTYPE) -> Planner:
     """The one way the stages (train, evaluate, export) build the planner from validated params,
     so the evaluated planner and the exported one cannot differ in their settings (`export`
-    freezes it; with `export.maps_dtype: float32` it measures those maps against this one)."""
+    describes it, and checks the runtime against it)."""
     tp = params.planner
     ap = tp.adaptation
     limits = params.limits.mechanical_deg.as_array_rad() if ap.respect_limits else None

@@ -171,8 +171,8 @@ def best_swivel(
         i = int(np.argmax(bad))
         raise MotorModelError(
             f"no swivel angle keeps the arm ({upper_arm:.2f}/{forearm:.2f} m) inside the joint "
-            f"ranges at wrist {np.round(wrist[i], 3).tolist()} with palm {palm[i].tolist()}"
-        )
+            f"ranges at wrist {np.round(wrist[i], 3).tolist()} with palm {palm[i].tolist()}",
+            index=i)
     return (grid[best], bound) if with_bound else grid[best]
 
 
@@ -322,14 +322,23 @@ def plan_trial(
     palm_arr = np.array(palms)
     inner = limits_rad + np.deg2rad(motor.limit_margin_deg) * np.array([1.0, -1.0])
     hand_inner = limits_rad + np.deg2rad(motor.orientation_limit_margin_deg) * np.array([1.0, -1.0])
-    g_via, bound = best_swivel(via_arr, palm_arr, head, upper_arm, forearm, inner,
-                               motor.swivel_grid, rules,
-                               np.deg2rad(motor.orientation_tolerance_deg), hand_inner,
-                               with_bound=True)
+    poses = ["rest"] + [f"{sub.id} {sub.target}" for sub in subtasks]
+    try:
+        g_via, bound = best_swivel(via_arr, palm_arr, head, upper_arm, forearm, inner,
+                                   motor.swivel_grid, rules,
+                                   np.deg2rad(motor.orientation_tolerance_deg), hand_inner,
+                                   with_bound=True)
+    except MotorModelError as exc:
+        pose = poses[exc.index] if exc.index is not None else None
+        raise MotorModelError(f"{pose} pose: {exc}", exc.index, pose) from None
     # Mid-points are in transit: Kim's swivel, feasibility checked with the end's palm (the
     # thumb-side rule of the sphere is close to palm down).
     mid_palms = np.array([DOWN if t else p for p, t in zip(palms[1:], thumbs[1:], strict=True)])
-    g_mid = best_swivel(mids, mid_palms, head, upper_arm, forearm, inner, motor.swivel_grid)
+    try:
+        g_mid = best_swivel(mids, mid_palms, head, upper_arm, forearm, inner, motor.swivel_grid)
+    except MotorModelError as exc:
+        pose = f"{subtasks[exc.index].id} transit" if exc.index is not None else None
+        raise MotorModelError(f"{pose} pose: {exc}", exc.index, pose) from None
     offset = np.deg2rad(np.clip(rng.normal(0.0, motor.swivel_sd_deg), -2 * motor.swivel_sd_deg,
                                 2 * motor.swivel_sd_deg))
     # Where the ranges bind a hand rule the posture sits at a limit: no repetition offset there.

@@ -76,7 +76,8 @@ class Tracker(Section):
 
 class Imu(Section):
     rate_hz: float = Field(gt=10.0, le=2000.0)
-    clock_offset_s: float = Field(ge=0.0, le=5.0)  # |offset| bound, uniform
+    # |offset| bound, uniform: separate loggers started by hand are seconds to minutes apart
+    clock_offset_s: float = Field(ge=0.0, le=3600.0)
     clock_drift_ppm: float = Field(ge=0.0, le=500.0)  # |drift| bound, uniform
     lead_s: float = Field(ge=0.0, le=5.0)  # logger starts this long before / stops after the NESM
     mount_nominal_deg: dict[str, tuple[float, float, float]]  # sensor->segment, xyz Euler

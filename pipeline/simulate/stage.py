@@ -30,6 +30,7 @@ from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import Params, load_params, stage_sections
 from pipeline.core.readonly import read_only
 from pipeline.core.stream import ParquetStream
+from pipeline.simulate import preflight
 from pipeline.simulate import scene as sc
 from pipeline.simulate.params import SECTIONS
 from pipeline.simulate.recording import record
@@ -259,8 +260,13 @@ def main(argv: list[str] | None = None) -> int:
 
     feasibility = workspace_feasibility(params)
     train = sc.train_positions(params.protocol, params.seed, feasibility)
+    # Every pose of every trial planned before anything is written: refused with the keys,
+    # or (orientation_feasible) the positions some pose fails at dropped (`preflight`).
+    train, dropped = preflight.feasible_positions(
+        params, train, lambda positions: trial_specs(params, positions)[0])
     evaluation = sc.eval_positions(params.protocol, params.seed, feasibility)
     workspace = workspace_summary(params, feasibility, train)
+    workspace["dropped_by_motor_model"] = dropped
     log.info("workspace: %s", workspace)
     specs, manifest = trial_specs(params, train)
     log.info(

@@ -108,6 +108,29 @@ def pour_tilt(glass: np.ndarray | None, protocol: ProtocolParams) -> float:
     return lo + u * (hi - lo)
 
 
+def plan_movement(
+    spec: TrialSpec,
+    sim: SimParams,
+    protocol: ProtocolParams,
+    limits_rad: np.ndarray,
+    seed: int,
+) -> tuple[TrialPlan, np.random.Generator, float]:
+    """The volunteer's movement of one trial, exactly as `simulate_trial` makes it: the plan,
+    the trial's generator after planning (the sensors draw from it next) and the pour tilt.
+
+    Raises `kinematics.JointLimitError` / `motor.MotorModelError` (with the failing ``pose``)
+    when the motor model would leave the joint ranges (`limits_rad` (5, 2)).
+    """
+    rng = np.random.default_rng([seed, 7, spec.trial_index])
+    scene = Scene.from_params(protocol)
+    tilt = pour_tilt(spec.objects.get("glass"), protocol)
+    tilt += protocol.pour.tilt_sd_rad * rng.standard_normal()
+    plan = plan_trial(spec.task, spec.targets, scene.head, spec.upper_arm, spec.forearm,
+                      limits_rad, sim.motor, tilt, rng)
+    check_plan(plan, limits_rad, f"trial {spec.trial_id}")
+    return plan, rng, tilt
+
+
 def simulate_trial(
     spec: TrialSpec,
     sim: SimParams,
@@ -120,13 +143,8 @@ def simulate_trial(
     Raises `kinematics.JointLimitError` / `motor.MotorModelError` when the motor model would leave
     the joint ranges (`limits_rad` (5, 2): mechanical ∩ physiological).
     """
-    rng = np.random.default_rng([seed, 7, spec.trial_index])
+    plan, rng, tilt = plan_movement(spec, sim, protocol, limits_rad, seed)
     scene = Scene.from_params(protocol)
-    tilt = pour_tilt(spec.objects.get("glass"), protocol)
-    tilt += protocol.pour.tilt_sd_rad * rng.standard_normal()
-    plan = plan_trial(spec.task, spec.targets, scene.head, spec.upper_arm, spec.forearm,
-                      limits_rad, sim.motor, tilt, rng)
-    check_plan(plan, limits_rad, f"trial {spec.trial_id}")
     timing = sim.timing
 
     # NESM joint states

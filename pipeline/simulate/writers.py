@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import functools
 import heapq
+import os
 import shutil
+import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +38,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from pipeline.core.sqlite_uri import uri_unsafe_chars
 from pipeline.simulate.errors import WriteError
 
 NesmFormat = Literal["ros1", "ros2_sqlite3", "ros2_mcap"]
@@ -379,6 +382,11 @@ def write_nesm_log(path: Path | str, log: NesmLog, fmt: NesmFormat, topics: Topi
     try:
         if fmt == "ros1":
             _write_ros1(path, log, topics)
+        elif fmt == "ros2_sqlite3" and uri_unsafe_chars(os.path.realpath(path.parent)):
+            # rosbags' SQLite URI is unescaped: a '#' in the folder would write elsewhere.
+            with tempfile.TemporaryDirectory(prefix="exo-lbd-bag-") as tmp:
+                _write_ros2(Path(tmp) / path.name, log, topics, StoragePlugin.SQLITE3)
+                shutil.move(str(Path(tmp) / path.name), path)
         else:
             plugin = StoragePlugin.SQLITE3 if fmt == "ros2_sqlite3" else StoragePlugin.MCAP
             _write_ros2(path, log, topics, plugin)

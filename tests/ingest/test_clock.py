@@ -47,22 +47,42 @@ def test_angular_speed_matches_the_jacobian():
     assert np.allclose(clock.nesm_angular_speed(q, qd), np.linalg.norm(omega, axis=1))
 
 
-@given(offset=st.floats(-0.5, 0.5), drift_ppm=st.floats(-50, 50), seed=st.integers(0, 10_000))
+@given(offset=st.floats(-120, 120), drift_ppm=st.floats(-300, 300), seed=st.integers(0, 10_000))
 @settings(max_examples=12, deadline=None)
-def test_offset_and_drift_are_recovered_within_2_ms(offset, drift_ppm, seed):
+def test_offset_and_drift_are_recovered_within_3_ms(offset, drift_ppm, seed):
+    """Any offset (no window to guess) and a consumer IMU's drift; 3 ms at the trial's ends,
+    where the fitted slope extrapolates (the default world's target is 10 ms)."""
     drift = drift_ppm * 1e-6
     t_n, s_n, t_i, s_i = _logs(seed, offset, drift)
     est = clock.estimate_clock(t_n, s_n, t_i, s_i)
     error = est.to_imu(t_n) - (offset + (1 + drift) * t_n)
-    assert np.max(np.abs(error)) < 2e-3
+    assert np.max(np.abs(error)) < 3e-3
     assert np.allclose(est.to_nesm(est.to_imu(t_n)), t_n)
+
+
+def test_an_offset_beyond_a_set_bound_is_refused_naming_the_key():
+    t_n, s_n, t_i, s_i = _logs(3, 1.5, 0.0)
+    with pytest.raises(clock.ClockAlignmentError, match=r"ingest\.clock\.max_offset_s = 1 s") as e:
+        clock.estimate_clock(t_n, s_n, t_i, s_i, max_offset_s=1.0)
+    assert e.value.rule == "clock_search_bound"
+    assert abs(clock.estimate_clock(t_n, s_n, t_i, s_i, max_offset_s=2.0).offset_s - 1.5) < 3e-3
+
+
+def test_an_imu_log_missing_part_of_the_trial_is_a_coverage_failure():
+    t_n, s_n, t_i, s_i = _logs(4, 8.0, 0.0)
+    keep = t_i < t_i[0] + 14.0  # the logger stopped 14 s into a 25 s trial
+    with pytest.raises(clock.ClockAlignmentError, match="covers only") as e:
+        clock.estimate_clock(t_n, s_n, t_i[keep], s_i[keep])
+    assert e.value.rule == "imu_coverage" and "ingest.max_gap_s" in str(e.value)
 
 
 def test_unrelated_logs_are_refused():
     t_n, s_n, _, _ = _logs(1, 0.1, 0.0)
     t_i, s_i = _logs(2, 0.1, 0.0)[2:]  # another trial's motion
-    with pytest.raises(clock.ClockAlignmentError, match="cross-correlation peak"):
+    with pytest.raises(clock.ClockAlignmentError, match="cross-correlation peak") as e:
         clock.estimate_clock(t_n, s_n, t_i, s_i, min_correlation=0.6)
+    assert e.value.rule == "clock_correlation"
+    assert "ingest.clock.min_correlation = 0.6" in str(e.value)
 
 
 def test_no_motion_is_refused():

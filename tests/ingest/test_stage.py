@@ -158,10 +158,13 @@ def test_bad_trials_are_quarantined_with_reasons_and_the_rest_goes_on(
     assert sha256_tree(root / "data/sim") == before
     metrics = json.loads((root / "reports/ingest.json").read_text())
     assert (metrics["trials_in"], metrics["trials_out"], metrics["quarantined"]) == (10, 6, 4)
+    # Every reason carries its rule (issue 31: integrity and clock failures were "unspecified").
     assert metrics["quarantined_by_rule"] == {"manifest_files": 1, "orphan": 1,
-                                              "unspecified": 2}
+                                              "unreadable": 1, "clock_correlation": 1}
     reasons = json.loads((root / "reports/ingest_quarantine.json").read_text())["reasons"]
     assert len(reasons) == metrics["quarantined"]  # every quarantine counted, once
+    # ... and a time, or says it is about the whole file.
+    assert all(r["at"] == "whole file" and r["time_ns"] is None for r in reasons), reasons
     by_trial = {r["trial_id"]: r for r in reasons}
     assert set(by_trial) == {"bad-truncated", "bad-imu", "bad-ghost", "orphan"}
     assert by_trial["bad-truncated"]["file"].endswith("bad-truncated.bag")

@@ -13,4 +13,4 @@ evaluate:
   timing_repeats: 5
   timing_budget_s: 0.2
 export:
-  aoti: false
+  parity_jobs: 1             # the e2e tests run two at a time on 2 cores
