@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from pipeline.core.kinematics import reach_shell, wrist_position
 from pipeline.core.tasks import SUBTASKS, TASKS
 from pipeline.planner.adaptation import _candidates, search_constants, swivel_search
 from pipeline.planner.runtime import Planner, build_planner, rest_posture
+from tests.helpers.controller import require_native_toolchain
 from tests.helpers.export_root import fake_networks
 from tests.helpers.repo import ROOT
 from tests.helpers.train_data import SCENE, make_dataset
@@ -98,12 +98,7 @@ def straight_arm_rows(target: np.ndarray, arms: np.ndarray, limits: np.ndarray) 
 
 @pytest.fixture(scope="module")
 def driver(tmp_path_factory) -> Path:
-    if shutil.which("g++") is None:
-        pytest.skip("g++ is not installed (needed to build controller/tests/adaptation_check)")
-    probe = subprocess.run(["g++", "-x", "c++", "-E", "-"], input="#include <nlohmann/json.hpp>\n",
-                           capture_output=True, text=True)
-    if probe.returncode != 0:
-        pytest.skip("nlohmann/json.hpp is missing (apt-get install nlohmann-json3-dev)")
+    require_native_toolchain("controller/tests/adaptation_check")
     folder = tmp_path_factory.mktemp("native_adaptation")
     out = folder / "adaptation_check"
     objects = []

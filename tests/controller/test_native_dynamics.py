@@ -29,6 +29,7 @@ from pipeline.core.dynamics import (
     inverse_dynamics_torch,
     link_components_torch,
 )
+from tests.helpers.controller import require_native_toolchain
 from tests.helpers.repo import ROOT
 
 F64 = torch.float64
@@ -108,12 +109,7 @@ def _link(objects: list[Path], out: Path) -> Path:
 def builds(tmp_path_factory) -> dict[str, Path]:
     """'clones': the library as the runtime builds it (baseline + target_clones), linked with the
     driver; 'folder', 'driver' and 'clones_object' for the tests that build more."""
-    if shutil.which("g++") is None:
-        pytest.skip("g++ is not installed (needed to build controller/tests/dynamics_check)")
-    probe = subprocess.run(["g++", "-x", "c++", "-E", "-"], input="#include <nlohmann/json.hpp>\n",
-                           capture_output=True, text=True)
-    if probe.returncode != 0:
-        pytest.skip("nlohmann/json.hpp is missing (apt-get install nlohmann-json3-dev)")
+    require_native_toolchain("controller/tests/dynamics_check")
     folder = tmp_path_factory.mktemp("native_dynamics")
     driver = _compile(DRIVER, DRIVER_FLAGS, folder / "driver.o")
     lib = _compile(LIBRARY, LIBRARY_FLAGS, folder / "dynamics_clones.o")

@@ -18,6 +18,16 @@ EXIT = {"ok": 0, "runtime_error": 1, "usage": 2, "refused": 3, "bad_input": 4, "
         "not_open": 7}
 
 
+def require_native_toolchain(what: str) -> None:
+    """Skip, naming `what`, where g++ or the nlohmann/json header is missing (CI installs both)."""
+    if shutil.which("g++") is None:
+        pytest.skip(f"g++ is not installed (needed to build {what})")
+    probe = subprocess.run(["g++", "-x", "c++", "-E", "-"], input="#include <nlohmann/json.hpp>\n",
+                           capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip("nlohmann/json.hpp is missing (apt-get install nlohmann-json3-dev)")
+
+
 def build_controller(build: Path = BUILD, sanitize: bool = False) -> Path:
     """cmake + build of controller/ into `build` (incremental); the build directory."""
     if shutil.which("cmake") is None or shutil.which("g++") is None:
