@@ -380,10 +380,11 @@ def test_shared_subtask_path_equals_the_per_row_gather(trained, mode):
 
 
 @pytest.mark.parametrize("subtask", ["1-1", "2-3", "3-3"])
-def test_one_subtask_batches_plan_bitwise_as_mixed_batches(trained, subtask):
-    """A batch of one subtask reads its maps once and broadcasts them (`_one_subtask`); a
-    batch with one row of another subtask gathers per row. The shared rows must be identical,
-    bit for bit, positions and velocities."""
+def test_one_subtask_batches_plan_as_mixed_batches(trained, subtask):
+    """A batch of one subtask reads its maps once and multiplies them by BLAS (`_one_subtask`);
+    a batch with one row of another subtask gathers per row and sums row by row. The shared
+    rows must be the same plans: the same n_valid, positions and velocities to the rounding of
+    the two summation orders (1e-12), held samples bit for bit their own last one."""
     planner = _planner(trained)
     idx, ctx, arms, q0 = _requests(planner, trained, subtask)
     qd0 = torch.linspace(-0.2, 0.2, 5, dtype=F64).expand_as(q0).clone()
@@ -394,9 +395,12 @@ def test_one_subtask_batches_plan_bitwise_as_mixed_batches(trained, subtask):
         one = planner(idx, ctx, arms, q0, qd0)
         mixed = planner(mixed_idx, ctx1, arms1, q01, qd01)
     n = len(idx)
-    for a, b in zip(one, mixed, strict=True):
-        assert torch.equal(a, b[:n])
-    assert not torch.equal(mixed[0][n, : int(mixed[2][n])], one[0][0, : int(mixed[2][n])])
+    assert torch.equal(one[2], mixed[2][:n])
+    for a, b in zip(one[:2], mixed[:2], strict=True):
+        torch.testing.assert_close(a, b[:n], rtol=0, atol=1e-12)
+    k = int(one[2][0])
+    assert torch.equal(one[0][:, k:], one[0][:, k - 1: k].expand_as(one[0][:, k:]))
+    assert not torch.allclose(mixed[0][n, : int(mixed[2][n])], one[0][0, : int(mixed[2][n])])
 
 
 def _limited_planner(trained, **kw):
