@@ -49,13 +49,14 @@ struct AdaptationModel {
   int loops = 2;
   int swivel_grid = 180, swivel_levels = 3, swivel_points = 21;
   double reach_tolerance_m = 0.010;
-  // adaptation.search_constants(), the search's fixed numbers (the description's
-  // adaptation.constants); the defaults are the Python's.
-  double tie_rad = 1e-12;                                // _TIE_RAD
-  double orientation_slack_rad = 0x1.657184ae74487p-4;   // ORIENTATION_SLACK_RAD, 5 deg
-  int singular_steps = 12;                               // _SINGULAR_STEPS
-  double singular_first_rad = 1e-6, singular_last_rad = 0.3;  // _SINGULAR_SPAN_RAD
-  double singular_cell_floor_rad = 1e-7;                 // _SINGULAR_CELL_FLOOR_RAD
+  // adaptation.search_constants(), the search's fixed numbers, as the description's
+  // adaptation.constants carries them: their one home is pipeline/planner/adaptation.py, so
+  // there are no defaults here (unset, check_adaptation_model refuses the model).
+  double tie_rad = -1.0;
+  double orientation_slack_rad = -1.0;
+  int singular_steps = 0;
+  double singular_first_rad = 0.0, singular_last_rad = 0.0;
+  double singular_cell_floor_rad = -1.0;
   // Optional: what the sweep's candidates share across requests (the uniform swivel angles
   // with their cos and sin, the offsets around the singular swivel), swivel_table_doubles(*this)
   // doubles filled once by fill_swivel_table(*this, ...) after the fields above are set; null:

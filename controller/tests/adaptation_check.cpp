@@ -126,7 +126,7 @@ exo::AdaptationModel load_model(const json& j, Tables* t) {
   m.swivel_levels = swivel.at(1).get<int>();
   m.swivel_points = swivel.at(2).get<int>();
   m.reach_tolerance_m = number(j.at("reach_tolerance_m"));
-  if (j.contains("constants")) {  // adaptation.search_constants(); else the defaults
+  {  // adaptation.search_constants(): required, the model has no defaults
     const json& k = j.at("constants");
     m.tie_rad = number(k.at("tie_rad"));
     m.orientation_slack_rad = number(k.at("orientation_slack_rad"));
