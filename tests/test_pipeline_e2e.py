@@ -3,12 +3,14 @@
 One `dvc repro` builds simulate → … → export; the tests then check what its users rely on:
 every stage's outputs, metrics and Rerun recording; a second `dvc repro` does nothing; a forced
 re-run reproduces the data hashes; `dvc exp run -S` gives a second run that `dvc exp show
---json` compares with the first; the artifact is declared for `dvc artifacts get`.
+--json` compares with the first; the artifact is declared for `dvc artifacts get`. The world
+sweep (`python -m pipeline worlds`) queues its experiments from the same committed run.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,7 +21,6 @@ from pipeline.cli import STAGES
 from tests.helpers.repo import VENV_BIN, copy_repo, run, small_profile
 
 pytestmark = [pytest.mark.e2e, pytest.mark.xdist_group("e2e")]
-
 
 
 @pytest.fixture(scope="module")
@@ -77,18 +78,15 @@ def test_second_repro_is_a_no_op_and_forced_runs_reproduce_hashes(repo) -> None:
     assert _lock_outs(repo, "train")["data/models"] == before["train"]["data/models"]
 
 
-def test_exp_run_with_another_train_param_is_compared_by_exp_show(repo) -> None:
-    hidden = int(yaml.safe_load((repo / "params.yaml").read_text())["train"]["hidden"])
-    run(["dvc", "exp", "run", "-n", "wider", "-S", f"train.hidden={hidden + 2}"], repo,
-        timeout=3600)
-    shown = json.loads(run(["dvc", "exp", "show", "--json"], repo).stdout)
+def _exp_runs(shown) -> list[dict]:
+    """Every entry of ``dvc exp show --json`` that carries metrics and params (any nesting)."""
     runs = []
 
     def collect(node) -> None:
         if isinstance(node, dict):
             data = node.get("data")
             if isinstance(data, dict) and "metrics" in data and "params" in data:
-                runs.append(data)
+                runs.append({"name": node.get("name"), **data})
             for value in node.values():
                 collect(value)
         elif isinstance(node, list):
@@ -96,15 +94,61 @@ def test_exp_run_with_another_train_param_is_compared_by_exp_show(repo) -> None:
                 collect(value)
 
     collect(shown)
+    return runs
+
+
+def test_worlds_run_as_experiments_that_exp_show_and_metrics_diff_compare(repo) -> None:
+    """`python -m pipeline worlds` queues real DVC experiments from the committed run: the
+    default world (nothing changed) is restored from the run-cache, the other one (another seed,
+    volunteer, rig and train width) runs every stage; `dvc exp show --json` compares the two and
+    the aggregate reads both worlds' headline figures back from it."""
+    hidden = int(yaml.safe_load((repo / "params.yaml").read_text())["train"]["hidden"])
+    worlds = {"worlds": [
+        {"name": "default", "description": "small profile as is", "set": {}},
+        {"name": "other", "description": "another volunteer and rig, wider networks",
+         "set": {"seed": 5, "subject.upper_arm_m": 0.31, "subject.forearm_m": 0.27,
+                 "sim.nesm.rate_hz": 500.0, "sim.timing.drop_rate": 0.02,
+                 "train.hidden": hidden + 2}},
+    ]}
+    (repo / "two-worlds.yaml").write_text(yaml.safe_dump(worlds, sort_keys=False))
+    run(["git", "add", "two-worlds.yaml"], repo)
+    run(["git", "commit", "-qm", "two worlds"], repo)
+    proc = run([sys.executable, "-m", "pipeline", "worlds", "--worlds", "two-worlds.yaml",
+                "--jobs", "1"], repo, check=False, timeout=3000)
+    assert proc.returncode in (0, 1), proc.stderr[-4000:]  # 1: some figure missed its target
+    agg = json.loads((repo / "reports/worlds.json").read_text())
+    assert agg["worlds"]["default"]["ran"] and agg["worlds"]["other"]["ran"]
+    assert agg["all_passed"] == (proc.returncode == 0)
+    ingest = agg["figures"]["ingest_trials_quarantined"]["worlds"]
+    assert set(ingest) == {"default", "other"}
+    md = (repo / "reports/worlds.md").read_text()
+    assert "| figure | target | default | other |" in md
+    # The two worlds really differ: another seed and volunteer give other figures.
+    fit = agg["figures"]["fit_rmse_deg_median"]["worlds"]
+    assert fit["default"]["value"] != fit["other"]["value"]
+
+    # exp show compares the experiments: each with its own params and evaluation.
+    runs = _exp_runs(json.loads(run(["dvc", "exp", "show", "--json"], repo).stdout))
     hiddens = set()
     for data in runs:
         evaluation = data["metrics"].get("reports/evaluation.json", {}).get("data")
-        params = data["params"]["params.yaml"]["data"]
         if evaluation:
             assert set(evaluation["ca_success_rate"]) == {"dmp", "ik_jacobian", "ik_swivel"}
-            hiddens.add(params["train"]["hidden"])
-    assert {hidden, hidden + 2} <= hiddens, json.dumps(shown)[:4000]
+            hiddens.add(data["params"]["params.yaml"]["data"]["train"]["hidden"])
+    assert {hidden, hidden + 2} <= hiddens, [r.get("name") for r in runs]
     diff = json.loads(run(["dvc", "metrics", "diff", "--json"], repo).stdout)
     assert isinstance(diff, dict)
     artifacts = yaml.safe_load((repo / "dvc.yaml").read_text())["artifacts"]
     assert artifacts["exo-lbd-planner"]["type"] == "model"
+
+    # A commit after the sweep (HEAD moves): the worlds are still found from their baseline.
+    baseline = run(["git", "rev-parse", "HEAD"], repo).stdout.strip()
+    (repo / "NOTES.md").write_text("a later commit\n")
+    run(["git", "add", "NOTES.md"], repo)
+    run(["git", "commit", "-qm", "later"], repo)
+    (repo / "reports/worlds.json").unlink()
+    run([sys.executable, "-m", "pipeline", "worlds", "--worlds", "two-worlds.yaml",
+         "--aggregate-only", baseline], repo, check=False)
+    again = json.loads((repo / "reports/worlds.json").read_text())
+    assert again["figures"] == agg["figures"]
+    assert again["worlds"]["default"]["ran"] and again["worlds"]["other"]["ran"]

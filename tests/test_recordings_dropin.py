@@ -23,7 +23,8 @@ from pipeline.core.readonly import inventory
 from tests.helpers.recordings import sha256_tree
 from tests.helpers.repo import ROOT, copy_repo, run, small_profile, tool_env
 
-pytestmark = [pytest.mark.e2e, pytest.mark.xdist_group("e2e")]
+# Its own group: the other e2e module runs on the other worker at the same time.
+pytestmark = [pytest.mark.e2e, pytest.mark.xdist_group("e2e-dropin")]
 
 DOC = ROOT / "docs" / "recordings.md"
 

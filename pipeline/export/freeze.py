@@ -22,20 +22,21 @@ from pipeline.planner.artifact import sha256_file
 from pipeline.planner.envelope import status_reasons
 
 
-def chained_requests(
+def chained_plans(
     planner: nn.Module,
     subtask_indices: Sequence[int],
     contexts: np.ndarray,
     arms: np.ndarray,
     rest: np.ndarray,
     chunk: int = 256,
-) -> tuple[torch.Tensor, ...]:
+) -> Iterator[tuple[tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor]]:
     """Every (position, arm) pair of one task planned through its subtasks in order.
 
     Each subtask starts where the previous one's valid samples end (the first from `rest`), as
-    the controller chains them, at rest (qd_start = 0, as `evaluate` chains them). Returns the
-    planner inputs of every step, rows grouped by chunk then subtask: index (R,), context (R, 6),
-    arm_lengths (R, 2), q_start (R, 5), qd_start (R, 5).
+    the controller chains them, at rest (qd_start = 0, as `evaluate` chains them). Yields, chunk
+    by chunk and within a chunk subtask by subtask, the planner inputs (index (R,), context
+    (R, 6), arm_lengths (R, 2), q_start (R, 5), qd_start (R, 5)) and the plan's q (R, T, 5) and
+    n_valid (R,).
 
     Parameters
     ----------
@@ -45,7 +46,6 @@ def chained_requests(
     ctx_all = torch.as_tensor(np.repeat(np.asarray(contexts, float), n_arm, 0))
     arm_all = torch.as_tensor(np.tile(np.asarray(arms, float), (n_pos, 1)))
     q_all = torch.as_tensor(np.tile(np.asarray(rest, float), (n_pos, 1)))
-    out: list[list[torch.Tensor]] = [[], [], [], [], []]
     with torch.no_grad():
         for start in range(0, len(ctx_all), chunk):
             ctx, arm = ctx_all[start:start + chunk], arm_all[start:start + chunk]
@@ -54,10 +54,26 @@ def chained_requests(
             rows = torch.arange(len(ctx))
             for s in subtask_indices:
                 index = torch.full((len(ctx),), int(s), dtype=torch.int64)
-                for k, t in enumerate((index, ctx, arm, q0, qd0)):
-                    out[k].append(t)
                 q, _, n_valid = planner(index, ctx, arm, q0, qd0)
+                yield (index, ctx, arm, q0, qd0), q, n_valid
                 q0 = q[rows, n_valid - 1].clone()
+
+
+def chained_requests(
+    planner: nn.Module,
+    subtask_indices: Sequence[int],
+    contexts: np.ndarray,
+    arms: np.ndarray,
+    rest: np.ndarray,
+    chunk: int = 256,
+) -> tuple[torch.Tensor, ...]:
+    """The planner inputs of every step of `chained_plans`, rows grouped by chunk then subtask:
+    index (R,), context (R, 6), arm_lengths (R, 2), q_start (R, 5), qd_start (R, 5)."""
+    out: list[list[torch.Tensor]] = [[], [], [], [], []]
+    for request, _q, _n_valid in chained_plans(planner, subtask_indices, contexts, arms, rest,
+                                               chunk):
+        for k, t in enumerate(request):
+            out[k].append(t)
     return tuple(torch.cat(parts) for parts in out)
 
 

@@ -189,22 +189,29 @@ def envelope_from_training(params, planner, inputs: dict, rest_q: np.ndarray) ->
     gca_arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     arms = np.vstack([gca_arms, [params.subject.upper_arm_m, params.subject.forearm_m]])
     chained: dict[str, list[np.ndarray]] = {s: [] for s in subtasks}
+    jobs = []
     for task_id, task in TASKS.items():
-        ids = [s.id for s in task.subtasks if s.id in subtasks]
-        if not ids:
-            continue
+        ids = [subtasks.index(s.id) for s in task.subtasks if s.id in subtasks]
         ctx = task_contexts(inputs["train_positions"], task_id)
-        req = freeze.chained_requests(planner, [subtasks.index(s) for s in ids], ctx, arms,
-                                      rest_postures(rest_q, arms))
-        for s in ids:
-            rows = torch.nonzero(req[0] == subtasks.index(s))[:, 0]
-            chained[s].append(req[3][rows].numpy())
-            # One subtask per call: the planner reads its maps once for all rows.
-            for part in rows.split(ep.parity_chunk):
-                with torch.no_grad():
-                    q_s, _, nv_s = planner(*(t[part] for t in req))
-                n = int(nv_s[0])
-                chained[s].append(q_s[:, :n:ep.replan_state_stride].reshape(-1, 5).numpy())
+        per_job = max(1, ep.parity_chunk // len(arms))  # positions, each with every arm
+        jobs += [(ids, ctx[a:a + per_job]) for a in range(0, len(ctx), per_job) if ids]
+
+    def plan_states(job: tuple[list[int], np.ndarray]) -> list[tuple[int, np.ndarray]]:
+        """(subtask, starts and every `replan_state_stride`-th planned state) of one job."""
+        ids, ctx = job
+        out = []
+        for request, q, n_valid in freeze.chained_plans(
+                planner, ids, ctx, arms, rest_postures(rest_q, arms), chunk=len(ctx) * len(arms)):
+            n = int(n_valid[0])  # one subtask per call: one plan length
+            out.append((int(request[0][0]), np.concatenate(
+                [request[3].numpy(), q[:, :n:ep.replan_state_stride].reshape(-1, 5).numpy()])))
+        return out
+
+    # The planner spends its time in torch kernels, which release the GIL (as in the parity).
+    with ThreadPoolExecutor(ep.parity_jobs) as pool:
+        for part in pool.map(plan_states, jobs):
+            for index, states in part:
+                chained[subtasks[index]].append(states)
     contexts, starts = [], []
     for s in subtasks:
         task_id = SUBTASKS[s].task
@@ -256,11 +263,13 @@ def freeze_description(out_dir: Path, paths: Paths, params, planner, safe: SafeP
 def check_parity(out_dir: Path, params, safe: SafePlanner, inputs: dict, subtasks: list[str],
                  rest_q: np.ndarray) -> tuple[freeze.ParityResult, freeze.ParityResult]:
     """The C++ runtime (loaded from `out_dir` through its own verification) against the
-    pipeline's planner on every evaluation position x GCA subject, chained like `evaluate`,
+    pipeline's planner on every evaluation position x `parity_subjects` GCA subjects, chained
+    like `evaluate`,
     and on the replan set: from the commanded state every `replan_period_ms` along the first
     `replan_plans_per_batch` accepted plans of every batch."""
     ep = params.export
-    gca_arms = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
+    gca_arms = parity_subjects(inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float),
+                               ep.parity_subjects)
     every = max(1, round(ep.replan_period_ms * 1e-3 * params.planner.rate_hz))
     batches = []
     for task_id, task in TASKS.items():
@@ -295,6 +304,17 @@ def check_parity(out_dir: Path, params, safe: SafePlanner, inputs: dict, subtask
     return chained, replans
 
 
+def parity_subjects(arms: np.ndarray, n: int) -> np.ndarray:
+    """The rows of the GCA table `arms` (S, 2) [m] the parity plans for: all when `n` is 0 or
+    at least S; else the shortest and the longest total arm and `n` - 2 evenly between (by total
+    length, in the table's order where totals tie)."""
+    if n == 0 or n >= len(arms):
+        return arms
+    order = np.argsort(arms.sum(1), kind="stable")
+    picks = np.unique(np.round(np.linspace(0, len(arms) - 1, n)).astype(int))
+    return arms[np.sort(order[picks])]
+
+
 def parity_passed(params, result: freeze.ParityResult) -> bool:
     ep = params.export
     return (result.max_abs_q_rad <= ep.parity_tolerance_rad
@@ -321,6 +341,7 @@ def build_report(params, manifest: dict[str, Any], env: Envelope, chained: freez
         "artifact_bytes": sum(sizes.values()),
         "parity": {
             "evaluation_gca": chained.as_dict(),
+            "subjects": ep.parity_subjects,
             "replan": {**replans.as_dict(), "period_ms": ep.replan_period_ms,
                        "accepted_share": (1.0 - replans.n_refused / replans.n_rows)
                        if replans.n_rows else None},

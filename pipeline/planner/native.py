@@ -5,7 +5,8 @@ with the runtime's own verification (SHA256SUMS, hashes, schema, arrays) and pla
 ``exo_plan_batch``. The shared library is built from ``controller/`` with CMake on first use,
 into ``build/native/<hash of the sources>/`` (a source change builds a new one; concurrent
 builders wait on a lock), or taken from ``$EXO_PLANNER_LIB`` when that names a built
-``libexo_planner.so``.
+``libexo_planner.so``. ``$EXO_PLANNER_BUILD_DIR`` moves the ``build/native`` cache elsewhere:
+copies of the repository with the same sources then share one build (the tests do).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ REPO = Path(__file__).resolve().parents[2]
 CONTROLLER = REPO / "controller"
 ABI_VERSION = 1
 LIB_ENV = "EXO_PLANNER_LIB"
+BUILD_DIR_ENV = "EXO_PLANNER_BUILD_DIR"
 # exo::Status codes (controller/include/exo_planner.h).
 STATUS_NAMES = {0: "ok", 1: "runtime_error", 2: "usage", 3: "refused", 4: "bad_input",
                 5: "integrity", 7: "not_open"}
@@ -45,7 +47,7 @@ def source_hash(root: Path = CONTROLLER) -> str:
 
 def build_library(build_root: Path | None = None, sanitize: bool = False) -> Path:
     """``libexo_planner.so`` built from ``controller/`` (cached by source hash)."""
-    build_root = build_root or REPO / "build" / "native"
+    build_root = Path(build_root or os.environ.get(BUILD_DIR_ENV) or REPO / "build" / "native")
     tag = source_hash() + ("-san" if sanitize else "")
     out = build_root / tag
     lib = out / "libexo_planner.so"

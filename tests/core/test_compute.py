@@ -20,6 +20,7 @@ from pipeline.core.errors import ComputeBackendError
 from pipeline.core.params import ComputeParams
 from pipeline.ingest import stage as ingest
 from pipeline.simulate import stage as simulate
+from tests.helpers.params import small_scene
 from tests.helpers.repo import ROOT
 
 distributed = pytest.importorskip("distributed")
@@ -35,7 +36,7 @@ def cluster():
 
 
 def _write_params(root: Path, compute: dict) -> None:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))
     params["protocol"]["positions_per_task"] = 1
     params["protocol"]["repetitions"] = 1  # 3 trials, one per NESM log format
     params["sim"]["n_jobs"] = 2

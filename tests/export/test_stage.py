@@ -50,12 +50,15 @@ def test_stage_parity_report(stage_root: Path) -> None:
     assert parity["passed"] and chained["max_abs_q_rad"] <= 1e-9
     assert chained["max_abs_qd_rad_s"] <= 1e-8 and chained["n_status_mismatch"] == 0
     assert parity["replan"]["n_requests"] > 0 and parity["replan"]["n_status_mismatch"] == 0
-    # every evaluation position x GCA subject, each task's subtasks chained
+    # every evaluation position x the parity's GCA subjects, each task's subtasks chained
     data = make_dataset(DATASET, repetitions=1)
     n_sub = {t: len(TASKS[t].subtasks) for t in TASKS}
     per_task = data["eval_positions"].groupby("task").size()
-    expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * len(data["gca_subjects"])
-    assert chained["n_requests"] == expected
+    n_subjects = yaml.safe_load((stage_root / "params.yaml").read_text())["export"][
+        "parity_subjects"]
+    assert 0 < n_subjects < len(data["gca_subjects"])
+    expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * n_subjects
+    assert chained["n_requests"] == expected and parity["subjects"] == n_subjects
     # Synthetic evaluation positions are random, so some lie outside the training hull + margin:
     # those, and only those kinds of refusal, are expected (the next test checks which rows).
     assert set(chained["refusals"]) <= {"object_outside_workspace"}
@@ -131,3 +134,17 @@ def test_stage_rerun_recording_opens_on_a_case_with_the_residual(stage_root: Pat
     residuals = [v for v in blueprint.views.values() if v.origin.endswith("/residual")]
     assert residuals and all("artifact - pipeline [deg]" in v.name for v in residuals)
     assert len(driven_arms(rrd)) == len(residuals)
+
+
+def test_parity_subjects_span_the_arm_table() -> None:
+    from pipeline.export.stage import parity_subjects
+
+    rng = np.random.default_rng(3)
+    arms = rng.uniform(0.25, 0.4, (25, 2))
+    total = arms.sum(1)
+    for n in (2, 3, 5):
+        picked = parity_subjects(arms, n)
+        assert len(picked) == n and len(np.unique(picked, axis=0)) == n
+        assert {total.min(), total.max()} <= set(picked.sum(1))  # both ends of the table
+        assert all(any((row == arms).all(1)) for row in picked)  # rows of the table itself
+    assert (parity_subjects(arms, 0) == arms).all() and (parity_subjects(arms, 99) == arms).all()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-from tests.helpers.repo import ROOT
+from tests.helpers.repo import ROOT, small_profile
 
 
 def write_params(path: Path, paths: dict[str, Path] | None = None, **sections: dict) -> Path:
@@ -23,3 +23,17 @@ def write_params(path: Path, paths: dict[str, Path] | None = None, **sections: d
     params["rerun"]["sample_trials_per_task"] = 1
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     return path
+
+
+def small_scene(params: dict) -> dict:
+    """`params` (a raw params dict) with the small profile's evaluation counts and GCA arms
+    (tests/profiles/small.yaml), in place; returns it.
+
+    `simulate` finds the orientation-feasible workspace for every evaluated arm before the first
+    trial: on the default protocol (26 arms, 438 evaluation positions) that search is ~45 s of a
+    3-trial simulation, on this one ~8 s. Stage tests that simulate a few trials need no more.
+    """
+    protocol = small_profile()["protocol"]
+    params["protocol"]["eval_counts"] = dict(protocol["eval_counts"])
+    params["protocol"]["gca"] = dict(protocol["gca"])
+    return params

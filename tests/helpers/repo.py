@@ -31,6 +31,8 @@ def tool_env(cwd: Path | None = None) -> dict[str, str]:
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
     env["DVC_NO_ANALYTICS"] = "1"
     env["RERUN_ANALYTICS"] = "false"
+    # Repository copies share this checkout's runtime builds (keyed by the sources' hash).
+    env.setdefault("EXO_PLANNER_BUILD_DIR", str(ROOT / "build" / "native"))
     if cwd is not None:
         env["PYTHONPATH"] = str(cwd)
     return env

@@ -19,6 +19,7 @@ from tests.helpers.kill import (
     start_stage,
     temp_siblings,
 )
+from tests.helpers.params import small_scene
 from tests.helpers.recordings import sha256_tree
 from tests.helpers.repo import ROOT
 
@@ -28,7 +29,7 @@ pytestmark = pytest.mark.xdist_group("kill")
 @pytest.fixture(scope="module")
 def root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("ingest-kill")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))
     params["protocol"].update({"positions_per_task": 1, "repetitions": 2})
     params["sim"]["n_jobs"] = 1
     params["ingest"]["n_jobs"] = 2  # workers too: the whole process group is killed

@@ -34,6 +34,7 @@ from pipeline.ingest.readers import (
 )
 from pipeline.ingest.trial import assemble_trial
 from pipeline.simulate import stage as simulate
+from tests.helpers.params import small_scene
 from tests.helpers.repo import ROOT
 
 PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
@@ -200,7 +201,7 @@ def test_a_duplicate_stamp_with_other_values_is_not_a_transport_duplicate() -> N
 def world(tmp_path_factory) -> Path:
     """Three simulated ROS 1 trials (one per task) with their IMU logs."""
     root = tmp_path_factory.mktemp("plausibility")
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))
     params["protocol"].update({"positions_per_task": 1, "repetitions": 1})
     params["sim"].update({"n_jobs": 1, "formats": ["ros1"]})
     params["rerun"]["enabled"] = False

@@ -21,13 +21,14 @@ from pipeline.core import schema
 from pipeline.ingest import stage as ingest
 from pipeline.ingest.errors import IngestError, ManifestError
 from pipeline.simulate import stage as simulate
+from tests.helpers.params import small_scene
 from tests.helpers.recordings import sha256_tree
 from tests.helpers.repo import ROOT, VENV_BIN
 from tests.helpers.rrd import assert_opens_on_content
 
 
 def _params(root: Path, **ingest_overrides) -> Path:
-    params = yaml.safe_load((ROOT / "params.yaml").read_text())
+    params = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))
     params["protocol"]["positions_per_task"] = 1
     params["protocol"]["repetitions"] = 2
     params["sim"]["n_jobs"] = 1

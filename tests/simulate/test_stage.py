@@ -19,6 +19,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.simulate import stage as simulate
+from tests.helpers.params import small_scene
 from tests.helpers.rrd import assert_opens_on_content, driven_arms
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,7 +27,7 @@ RERUN = Path(sys.executable).parent / "rerun"
 
 
 def _small_params(path: Path) -> Path:
-    raw = yaml.safe_load((ROOT / "params.yaml").read_text())
+    raw = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))
     raw["protocol"]["positions_per_task"] = 2
     raw["protocol"]["repetitions"] = 2
     raw["sim"]["n_jobs"] = 1
