@@ -322,8 +322,8 @@ export:                      # frozen planner data/planner/ (pipeline/export)
   arm_length_margin_m: 0.001 # a tape measure's resolution beyond the trained range
   # thresholds and inertias of the envelope: `limits` + `executability` (the one device model)
   replan_state_stride: 10    # states along the trained plans (every Nth sample) may start a replan
-  parity_subjects: 3         # parity plans every evaluation position for 3 GCA subjects (shortest,
-                             # median, longest arms; 0: all 25 x 438 positions, ~100 s more)
+  parity_subjects: 0         # 0: parity on every evaluation x GCA request (~100 s); N: every position
+                             # for N GCA subjects only (shortest, longest, between; ~20 s at 3)
   parity_tolerance_rad: 1.0e-9            # C++ runtime vs the pipeline's planner, every request
   parity_velocity_tolerance_rad_s: 1.0e-8
   parity_chunk: 128          # rows per reference call

@@ -1,9 +1,9 @@
-"""Whole-pipeline wall time: per-stage times of the last `dvc repro` (targets: issue 18).
+"""Whole-pipeline wall time: per-stage times of the last `dvc repro` (targets: issue 27).
 
 Every stage logs to ``reports/logs/<stage>.log`` with timestamps; the first and last line of
 each bound the stage's run. `make bench` runs `make repro` first, so these are the times of the
-run that produced the current outputs. Targets: the whole pipeline (the stages' sum) <= 180 s
-and `export` <= 60 s on this 2-core machine; the slowest stage's share shows where the time
+run that produced the current outputs. Targets: the whole pipeline (the stages' sum) <= 200 s
+and `export` <= 30 s on this 2-core machine; the slowest stage's share shows where the time
 goes. The machine is shared: ``load_avg`` is the 1/5/15-minute load when the bench ran (a
 load above 2 means the stages shared the 2 cores with other work while they ran, if it held).
 """
@@ -17,8 +17,8 @@ from pathlib import Path
 from pipeline.cli import STAGES
 
 LOGS = Path("reports/logs")
-TARGET_S = 180.0
-EXPORT_TARGET_S = 60.0
+TARGET_S = 200.0
+EXPORT_TARGET_S = 30.0
 
 
 def _stamp(line: str) -> datetime | None:

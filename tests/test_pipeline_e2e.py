@@ -99,19 +99,18 @@ def _exp_runs(shown) -> list[dict]:
 
 def test_worlds_run_as_experiments_that_exp_show_and_metrics_diff_compare(repo) -> None:
     """`python -m pipeline worlds` queues real DVC experiments from the committed run: the
-    default world (nothing changed) is restored from the run-cache, the other one (another seed,
-    volunteer, rig and train width) runs every stage; `dvc exp show --json` compares the two and
-    the aggregate reads both worlds' headline figures back from it."""
+    default world (nothing changed) is restored from the cache, the other one (wider networks)
+    reruns train and what follows it; `dvc exp show --json` compares the two and the aggregate
+    reads both worlds' headline figures back from it. (A world of another seed or volunteer is
+    the same mechanism with an earlier first stage: `tests/test_worlds.py` checks the overrides
+    of every world of worlds.yaml, and `make worlds` runs them.)"""
     hidden = int(yaml.safe_load((repo / "params.yaml").read_text())["train"]["hidden"])
     worlds = {"worlds": [
         {"name": "default", "description": "small profile as is", "set": {}},
-        {"name": "other", "description": "another volunteer and rig, wider networks",
-         "set": {"seed": 5, "subject.upper_arm_m": 0.31, "subject.forearm_m": 0.27,
-                 "sim.nesm.rate_hz": 500.0, "sim.timing.drop_rate": 0.02,
-                 "train.hidden": hidden + 2}},
+        {"name": "other", "description": "wider networks", "set": {"train.hidden": hidden + 2}},
     ]}
     (repo / "two-worlds.yaml").write_text(yaml.safe_dump(worlds, sort_keys=False))
-    run(["git", "add", "two-worlds.yaml"], repo)
+    run(["git", "add", "-A"], repo)  # with the forced re-runs' lock entries above
     run(["git", "commit", "-qm", "two worlds"], repo)
     proc = run([sys.executable, "-m", "pipeline", "worlds", "--worlds", "two-worlds.yaml",
                 "--jobs", "1"], repo, check=False, timeout=3000)
@@ -123,9 +122,16 @@ def test_worlds_run_as_experiments_that_exp_show_and_metrics_diff_compare(repo) 
     assert set(ingest) == {"default", "other"}
     md = (repo / "reports/worlds.md").read_text()
     assert "| figure | target | default | other |" in md
-    # The two worlds really differ: another seed and volunteer give other figures.
+    # The two worlds really differ where they should: the same fit, other networks.
     fit = agg["figures"]["fit_rmse_deg_median"]["worlds"]
-    assert fit["default"]["value"] != fit["other"]["value"]
+    assert fit["default"]["value"] == fit["other"]["value"]
+    goal = agg["figures"]["train_goal_error_deg_median"]["worlds"]
+    assert goal["default"]["value"] != goal["other"]["value"]
+    # The world without overrides is the committed run itself, figure for figure.
+    summary = json.loads((repo / "reports/summary.json").read_text())
+    for name, figure in agg["figures"].items():
+        if isinstance(summary.get(name), int | float):
+            assert figure["worlds"]["default"]["value"] == pytest.approx(summary[name]), name
 
     # exp show compares the experiments: each with its own params and evaluation.
     runs = _exp_runs(json.loads(run(["dvc", "exp", "show", "--json"], repo).stdout))

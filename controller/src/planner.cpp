@@ -73,6 +73,23 @@ EXO_HOT double range_scale(const double* __restrict fixed, const double* __restr
   return std::max(least, 0.0);
 }
 
+// Whether the zero-start base `bq` of joint `t` keeps inside [lo, hi] by a margin that makes the
+// start guard's mu exactly 1 without eq. 1's base E1: range_scale(E1, fl(bq - E1)) binds only
+// where fl(hi - E1) < fl(bq - E1) (or the same at lo), and the two roundings together move that
+// comparison by at most 4 eps (|hi| + |bq| + 2 |E1|), with |E1| bounded by |q0| max|A1| +
+// |g| max|B1| + |v0| max|E1 row| (eq1_abs_max). The margin is 1e-12 of that magnitude, ~2,000
+// times the rounding. A non-finite bound or base fails the test (then mu is computed).
+bool inside_by_rounding_margin(const JointRollout& t, double q0, double goal, double v0,
+                               const double* bq, std::int64_t nv, double lo, double hi) {
+  const double eq_bound = std::fabs(q0) * t.eq1_abs_max[0] + std::fabs(goal) * t.eq1_abs_max[1]
+                          + std::fabs(v0) * t.eq1_abs_max[2];
+  const double lo_f = std::isfinite(lo) ? std::fabs(lo) : 0.0;
+  const double hi_f = std::isfinite(hi) ? std::fabs(hi) : 0.0;
+  const double margin = 1e-12 * (1.0 + 2.0 * eq_bound + 2.0 * std::max(lo_f, hi_f));
+  if (!std::isfinite(margin)) return false;
+  return first_outside(bq, nv, lo + margin, hi - margin) == nv;
+}
+
 // q = base + lambda forcing, qd = (base' + lambda forcing') / tau (as a multiply).
 EXO_HOT void combine(const double* __restrict bq, const double* __restrict bv,
                      const double* __restrict fq, const double* __restrict fv, std::int64_t n,
@@ -358,8 +375,7 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     double* bv = b.base_v.data() + j * T;
     double* fq = b.force_q.data() + j * T;
     double* fv = b.force_v.data() + j * T;
-    rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv,
-                  b.eq1_q.data() + j * T, b.eq1_v.data() + j * T, fq, fv);
+    rollout_joint(jt, q0[j], goals[j], qd0[j] * tau, b.kw.data(), bq, bv, fq, fv);
   }
   const JointRollout* tables[5];
   for (int j = 0; j < kJoints; ++j) tables[j] = &p.rollout.at(s, j);
@@ -375,16 +391,23 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     double lambda = 1.0;
     if (d.range_guard) {
       // The start-velocity guard first (Planner._start_guard): where the zero-start term
-      // carries a moving start past the range, scale it towards eq. 1 as printed.
-      double* eq = b.eq1_q.data() + j * T;
-      double* ev = b.eq1_v.data() + j * T;
-      double* diff = b.qdd.data() + j * T;  // free until the accelerations are computed
-      for (std::int64_t t = 0; t < nv; ++t) diff[t] = bq[t] - eq[t];
-      const double mu = range_scale(eq, diff, nv, limits[2 * j], limits[2 * j + 1]);
-      if (mu != 1.0) {
-        for (std::int64_t t = 0; t < nv; ++t) {
-          bq[t] = eq[t] + mu * (bq[t] - eq[t]);
-          bv[t] = ev[t] + mu * (bv[t] - ev[t]);
+      // carries a moving start past the range, scale it towards eq. 1 as printed. Its mu is 1
+      // (the base unchanged) wherever the base stays inside by more than the rounding of
+      // range_scale's differences can move it, so eq. 1's base is only built otherwise.
+      const JointRollout& jt = p.rollout.at(s, j);
+      const double lo = limits[2 * j], hi = limits[2 * j + 1], v0 = qd0[j] * tau;
+      if (!inside_by_rounding_margin(jt, q0[j], goals[j], v0, bq, nv, lo, hi)) {
+        double* eq = b.eq1_q.data() + j * T;
+        double* ev = b.eq1_v.data() + j * T;
+        base_response(jt, Base::kEq1, q0[j], goals[j], v0, eq, ev);
+        double* diff = b.qdd.data() + j * T;  // free until the accelerations are computed
+        for (std::int64_t t = 0; t < nv; ++t) diff[t] = bq[t] - eq[t];
+        const double mu = range_scale(eq, diff, nv, lo, hi);
+        if (mu != 1.0) {
+          for (std::int64_t t = 0; t < nv; ++t) {
+            bq[t] = eq[t] + mu * (bq[t] - eq[t]);
+            bv[t] = ev[t] + mu * (bv[t] - ev[t]);
+          }
         }
       }
       lambda = range_scale(bq, fq, nv, limits[2 * j], limits[2 * j + 1]);

@@ -205,6 +205,12 @@ RolloutTables build_rollout_tables(const Description& d) {
       const double* c = d.f("dmp_constants") + (s * 5 + j) * 3;
       const auto key = std::make_tuple(c[0], c[1], c[2], d.f("tau")[s], r.n_valid);
       r.base = t.base_storage[shared.at(key)].data();
+      for (int row = 0; row < 3; ++row) {  // eq. 1's position rows A, B, E
+        const double* x = r.base + (6 + row) * r.n_valid;
+        for (std::int64_t k = 0; k < r.n_valid; ++k) {
+          r.eq1_abs_max[row] = std::max(r.eq1_abs_max[row], std::fabs(x[k]));
+        }
+      }
     }
   }
   return t;
@@ -213,32 +219,30 @@ RolloutTables build_rollout_tables(const Description& d) {
 #if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__)
 __attribute__((target_clones("arch=x86-64-v3", "default")))
 #endif
-void rollout_joint(const JointRollout& t, double q0, double goal, double v0,
-                   const double* __restrict kw, double* __restrict base_q,
-                   double* __restrict base_v, double* __restrict eq1_q,
-                   double* __restrict eq1_v, double* __restrict force_q,
-                   double* __restrict force_v) {
+void base_response(const JointRollout& t, Base which, double q0, double goal, double v0,
+                   double* __restrict out_q, double* __restrict out_v) {
   const std::int64_t nv = t.n_valid;
-  const double* A = t.base;
+  const double* A = t.base + (which == Base::kEq1 ? 6 * nv : 0);
   const double* B = A + nv;
   const double* E = B + nv;
   const double* dA = E + nv;
   const double* dB = dA + nv;
   const double* dE = dB + nv;
   for (std::int64_t k = 0; k < nv; ++k) {
-    base_q[k] = q0 * A[k] + goal * B[k] + v0 * E[k];
-    base_v[k] = q0 * dA[k] + goal * dB[k] + v0 * dE[k];
+    out_q[k] = q0 * A[k] + goal * B[k] + v0 * E[k];
+    out_v[k] = q0 * dA[k] + goal * dB[k] + v0 * dE[k];
   }
-  const double* A0 = dE + nv;
-  const double* B0 = A0 + nv;
-  const double* E0 = B0 + nv;
-  const double* dA0 = E0 + nv;
-  const double* dB0 = dA0 + nv;
-  const double* dE0 = dB0 + nv;
-  for (std::int64_t k = 0; k < nv; ++k) {
-    eq1_q[k] = q0 * A0[k] + goal * B0[k] + v0 * E0[k];
-    eq1_v[k] = q0 * dA0[k] + goal * dB0[k] + v0 * dE0[k];
-  }
+}
+
+#if defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__)
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
+void rollout_joint(const JointRollout& t, double q0, double goal, double v0,
+                   const double* __restrict kw, double* __restrict base_q,
+                   double* __restrict base_v, double* __restrict force_q,
+                   double* __restrict force_v) {
+  const std::int64_t nv = t.n_valid;
+  base_response(t, Base::kZeroStart, q0, goal, v0, base_q, base_v);
   double f1 = 0.0;
   for (int i = 0; i < t.n_kernels; ++i) f1 += t.phi_start[std::size_t(i)] * kw[i];
   // The per-step increments (independent of each other): the zero-start term, then each

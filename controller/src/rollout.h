@@ -35,7 +35,10 @@ struct JointRollout {
   std::vector<std::int64_t> kernel_first, kernel_count, kernel_offset;
   std::vector<double> gain_q, gain_v, fade;
   std::vector<double> phi_start;  // kernels at s = 0 (x = 1): f(1) = phi_start . k w
+  double eq1_abs_max[3] = {0, 0, 0};  // max |A|, |B|, |E| of eq. 1's rows (the guard's bound)
 };
+
+enum class Base { kZeroStart, kEq1 };
 
 struct RolloutTables {
   std::int64_t n_subtasks = 0;
@@ -52,13 +55,16 @@ struct Description;
 // The tables of every (subtask, joint) of `d`.
 RolloutTables build_rollout_tables(const Description& d);
 
-// Joint `t`'s base (positions, velocities per unit s) and the forcing term's per-step inputs,
-// each n_valid long: base = q0 A + g B + v0 E; force_q/force_v[k] = the forcing's increment
-// over step k (`kw` holds n_kernels coefficients k * w_i). `integrate_forcing` then turns the
-// increments into the forcing term itself.
+// Joint `t`'s base `which` (positions, velocities per unit s), n_valid long: q0 A + g B + v0 E
+// with the zero-start rows or eq. 1's as printed.
+void base_response(const JointRollout& t, Base which, double q0, double goal, double v0,
+                   double* out_q, double* out_v);
+
+// Joint `t`'s zero-start base and the forcing term's per-step inputs, each n_valid long:
+// force_q/force_v[k] = the forcing's increment over step k (`kw` holds n_kernels coefficients
+// k * w_i). `integrate_forcing` then turns the increments into the forcing term itself.
 void rollout_joint(const JointRollout& t, double q0, double goal, double v0, const double* kw,
-                   double* base_q, double* base_v, double* eq1_q, double* eq1_v,
-                   double* force_q, double* force_v);
+                   double* base_q, double* base_v, double* force_q, double* force_v);
 
 // y[k] = Phi y[k-1] + increment[k] for the five joints of one subtask at once, in place: the
 // recurrence is a chain of dependent multiply-adds, so running the joints side by side keeps

@@ -21,9 +21,10 @@ class ExportParams(Section):
     # Replanning: states every this many samples of the trained plans join the start box.
     replan_state_stride: int = Field(default=10, ge=1, le=1000)
     # Parity of the C++ runtime against the pipeline's planner [rad, rad/s], on every request
-    # of its set: every evaluation position, chained through its task, for `parity_subjects`
-    # GCA subjects (the shortest, the longest and evenly between by total arm length; 0: all).
-    parity_subjects: int = Field(default=3, ge=0, le=100_000)
+    # of its set: every evaluation position, chained through its task, for every GCA subject
+    # (0), or for `parity_subjects` of them (the shortest, the longest and evenly between by
+    # total arm length): a quicker export for experiments, never the published default.
+    parity_subjects: int = Field(default=0, ge=0, le=100_000)
     parity_tolerance_rad: float = Field(default=1e-9, gt=0.0, le=1e-3)
     parity_velocity_tolerance_rad_s: float = Field(default=1e-8, gt=0.0, le=1e-2)
     parity_chunk: int = Field(default=128, ge=1, le=65536)  # requests per reference call

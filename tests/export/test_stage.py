@@ -56,8 +56,8 @@ def test_stage_parity_report(stage_root: Path) -> None:
     per_task = data["eval_positions"].groupby("task").size()
     n_subjects = yaml.safe_load((stage_root / "params.yaml").read_text())["export"][
         "parity_subjects"]
-    assert 0 < n_subjects < len(data["gca_subjects"])
-    expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * n_subjects
+    assert n_subjects == 0  # the default: every subject
+    expected = sum(per_task[t] * n_sub[t] for t in per_task.index) * len(data["gca_subjects"])
     assert chained["n_requests"] == expected and parity["subjects"] == n_subjects
     # Synthetic evaluation positions are random, so some lie outside the training hull + margin:
     # those, and only those kinds of refusal, are expected (the next test checks which rows).
