@@ -90,6 +90,29 @@ bool inside_by_rounding_margin(const JointRollout& t, double q0, double goal, do
   return first_outside(bq, nv, lo + margin, hi - margin) == nv;
 }
 
+// The joint-major (5, T) plan into the caller's sample-major (T, 5) outputs, samples from n
+// on held (positions) and at rest (velocities). Sample by sample: the stores stay contiguous
+// and the five joints' rows are read as five sequential streams.
+EXO_HOT void write_sample_major(const double* __restrict q, const double* __restrict qd,
+                                std::int64_t n, std::int64_t T, double* __restrict q_out,
+                                double* __restrict qd_out) {
+  const double *q0 = q, *q1 = q + T, *q2 = q + 2 * T, *q3 = q + 3 * T, *q4 = q + 4 * T;
+  const double *v0 = qd, *v1 = qd + T, *v2 = qd + 2 * T, *v3 = qd + 3 * T, *v4 = qd + 4 * T;
+  for (std::int64_t t = 0; t < n; ++t) {
+    double* qo = q_out + t * kJoints;
+    double* vo = qd_out + t * kJoints;
+    qo[0] = q0[t]; qo[1] = q1[t]; qo[2] = q2[t]; qo[3] = q3[t]; qo[4] = q4[t];
+    vo[0] = v0[t]; vo[1] = v1[t]; vo[2] = v2[t]; vo[3] = v3[t]; vo[4] = v4[t];
+  }
+  const double last[kJoints] = {q0[n - 1], q1[n - 1], q2[n - 1], q3[n - 1], q4[n - 1]};
+  for (std::int64_t t = n; t < T; ++t) {
+    for (int j = 0; j < kJoints; ++j) {
+      q_out[t * kJoints + j] = last[j];
+      qd_out[t * kJoints + j] = 0.0;
+    }
+  }
+}
+
 // q = base + lambda forcing, qd = (base' + lambda forcing') / tau (as a multiply).
 EXO_HOT void combine(const double* __restrict bq, const double* __restrict bv,
                      const double* __restrict fq, const double* __restrict fv, std::int64_t n,
@@ -493,18 +516,7 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   if (status != 0) {
     refuse(status);
   } else {
-    for (int j = 0; j < kJoints; ++j) {
-      const double* qj = b.q.data() + j * T;
-      const double* vj = b.qd.data() + j * T;
-      for (std::int64_t t = 0; t < nv; ++t) {
-        q_out[t * kJoints + j] = qj[t];
-        qd_out[t * kJoints + j] = vj[t];
-      }
-      for (std::int64_t t = nv; t < T; ++t) {
-        q_out[t * kJoints + j] = qj[nv - 1];
-        qd_out[t * kJoints + j] = 0.0;
-      }
-    }
+    write_sample_major(b.q.data(), b.qd.data(), nv, T, q_out, qd_out);
     *n_valid_out = nv;
     *status_out = 0;
   }
