@@ -113,15 +113,23 @@ EXO_HOT void write_sample_major(const double* __restrict q, const double* __rest
   }
 }
 
-// q = base + lambda forcing, qd = (base' + lambda forcing') / tau (as a multiply).
-EXO_HOT void combine(const double* __restrict bq, const double* __restrict bv,
-                     const double* __restrict fq, const double* __restrict fv, std::int64_t n,
-                     double lambda, double per_tau, double* __restrict q,
-                     double* __restrict qd) {
+// q = base + lambda forcing, qd = (base' + lambda forcing') / tau (as a multiply). Returns
+// whether some q leaves [q_lo, q_hi] (bit 0) or some qd leaves [-qd_max, qd_max] (bit 1), NaN
+// being outside, so the per-sample range and velocity checks search only where one fails.
+EXO_HOT int combine(const double* __restrict bq, const double* __restrict bv,
+                    const double* __restrict fq, const double* __restrict fv, std::int64_t n,
+                    double lambda, double per_tau, double q_lo, double q_hi, double qd_max,
+                    double* __restrict q, double* __restrict qd) {
+  int q_bad = 0, qd_bad = 0;
   for (std::int64_t t = 0; t < n; ++t) {
-    q[t] = bq[t] + fq[t] * lambda;
-    qd[t] = (bv[t] + fv[t] * lambda) * per_tau;
+    const double qt = bq[t] + fq[t] * lambda;
+    const double vt = (bv[t] + fv[t] * lambda) * per_tau;
+    q[t] = qt;
+    qd[t] = vt;
+    q_bad |= !(qt >= q_lo && qt <= q_hi);
+    qd_bad |= !(vt >= -qd_max && vt <= qd_max);
   }
+  return q_bad | (qd_bad << 1);
 }
 
 double elapsed_us(std::chrono::steady_clock::time_point since) {
@@ -406,6 +414,7 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   const double* limits = d.f("limits");
   bool moving = false;
   for (int j = 0; j < kJoints; ++j) moving |= qd0[j] != 0.0;
+  int outside[kJoints];  // per joint: bit 0 a position out of range, bit 1 a velocity over
   for (int j = 0; j < kJoints; ++j) {
     double* bq = b.base_q.data() + j * T;
     double* bv = b.base_v.data() + j * T;
@@ -443,7 +452,8 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     }
     double* qj = b.q.data() + j * T;
     double* vj = b.qd.data() + j * T;
-    combine(bq, bv, fq, fv, nv, lambda, 1.0 / tau, qj, vj);
+    outside[j] = combine(bq, bv, fq, fv, nv, lambda, 1.0 / tau, p.q_low[j], p.q_high[j],
+                         p.qd_max[j], qj, vj);
   }
   if (times) times->rollout += elapsed_us(t0);
   t0 = std::chrono::steady_clock::now();
@@ -458,10 +468,10 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
   for (int j = 0; j < kJoints; ++j) {
     const double* qj = b.q.data() + j * T;
     const double* vj = b.qd.data() + j * T;
-    const std::int64_t out = first_outside(qj, nv, p.q_low[j], p.q_high[j]);
-    if (out < nv) fail_at(out, j, kPositionOut);
-    const std::int64_t fast = first_outside(vj, nv, -p.qd_max[j], p.qd_max[j]);
-    if (fast < nv) fail_at(fast, j, kVelocityOver);
+    if (outside[j] & 1) fail_at(first_outside(qj, nv, p.q_low[j], p.q_high[j]), j, kPositionOut);
+    if (outside[j] & 2) {
+      fail_at(first_outside(vj, nv, -p.qd_max[j], p.qd_max[j]), j, kVelocityOver);
+    }
     const double start_err = std::max(std::fabs(qj[0] - q0[j]), std::fabs(vj[0] - qd0[j]));
     if (!(start_err <= d.start_tolerance)) fail_at(0, j, kStartMismatch);
     if (!(std::fabs(vj[nv - 1]) <= d.end_speed)) fail_at(nv - 1, j, kNotAtRest);
@@ -475,13 +485,19 @@ Status Planner::plan_into(const Request& r, Workspace* ws, double* q_out, double
     const double* vj = b.qd.data() + j * T;
     double* aj = b.qdd.data() + j * T;
     const double per_dt = 1.0 / dt, per_2dt = 1.0 / (2.0 * dt);  // multiplies: ~1e-16 apart
+    const double a_max = p.qdd_max[j];
     aj[0] = (vj[1] - vj[0]) * per_dt;
-    for (std::int64_t t = 1; t + 1 < nv; ++t) aj[t] = (vj[t + 1] - vj[t - 1]) * per_2dt;
+    int bad = !(aj[0] >= -a_max && aj[0] <= a_max);
+    for (std::int64_t t = 1; t + 1 < nv; ++t) {
+      const double a = (vj[t + 1] - vj[t - 1]) * per_2dt;
+      aj[t] = a;
+      bad |= !(a >= -a_max && a <= a_max);
+    }
     // The last planned sample: central with qd = 0 after it, one-sided at the grid's end.
     if (nv < T) aj[nv - 1] = (0.0 - vj[nv - 2]) * per_2dt;
     else aj[T - 1] = (vj[T - 1] - vj[T - 2]) * per_dt;
-    const std::int64_t hard = first_outside(aj, nv, -p.qdd_max[j], p.qdd_max[j]);
-    if (hard < nv) fail_at(hard, j, kAccelerationOver);
+    bad |= !(aj[nv - 1] >= -a_max && aj[nv - 1] <= a_max);
+    if (bad) fail_at(first_outside(aj, nv, -a_max, a_max), j, kAccelerationOver);
   }
   if (times) times->acceleration += elapsed_us(t0);
   t0 = std::chrono::steady_clock::now();
