@@ -258,6 +258,7 @@ planner:                     # the runtime planner (pipeline/planner), used by t
     enabled: true            # c calibrated by train on its training positions x the GCA arms
     margin: 0.9              # calibration plans may use this share of the velocity/acceleration limits
     max_scale: 2.0           # at most this much slower than demonstrated
+    interior_per_task: 100   # and calibrated on 100 positions per task inside the training hull
   adaptation:                # anthropometry adaptation (Figure 5; docs/generalisation.md)
     loops: 2
     mode: swivel             # swivel: in-range posture on P_d nearest Q over the swivel angle (default)

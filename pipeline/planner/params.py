@@ -53,6 +53,8 @@ class TimeScaleParams(Section):
     enabled: bool = True
     margin: float = Field(default=0.9, gt=0.0, le=1.0)  # share of each limit calibration may use
     max_scale: float = Field(default=2.0, ge=1.0, le=10.0)  # at most this much slower
+    # Calibration positions per task inside the training positions' hull, beside them.
+    interior_per_task: int = Field(default=100, ge=0, le=100_000)
 
 
 class PlannerParams(Section):

@@ -7,9 +7,10 @@ acceleration by c². So for a required slow-down the velocity limits ask c ≥ m
 and the acceleration limits c ≥ sqrt(max |q̈| / q̈_max), each over the plans the planner makes.
 
 `calibrate_time_scale` measures those maxima on calibration requests (`train` passes its own
-training positions × the GCA-sim arm sizes, never the evaluation positions the scoreboard is
-computed on), every task's subtask chain planned from the rest posture as the evaluation plans
-it, and returns per subtask c = max(1, v / margin, sqrt(a / margin)), capped at `max_scale`:
+training positions and positions inside their convex hull (`interior_positions`) × the GCA-sim
+arm sizes, never the evaluation positions the scoreboard is computed on), every task's subtask
+chain planned from the rest posture as the evaluation plans it, and returns per subtask
+c = max(1, v / margin, sqrt(a / margin)), capped at `max_scale`:
 the planner is never sped up, and a subtask already inside its limits keeps its demonstrated
 duration. The margin leaves room for requests between the calibration ones. `build_planner`
 multiplies each τ by its c (`networks.pt: time_scale`); the artifact's envelope still checks
@@ -100,6 +101,38 @@ def training_positions(episodes: pd.DataFrame, split: pd.DataFrame,
         ["task", "position_index"])[["task", "position_index", *columns]]
     return train.merge(objects, on=["task", "position_index"], how="inner",
                        validate="one_to_one").reset_index(drop=True)
+
+
+def interior_positions(positions: pd.DataFrame, columns: Sequence[str], n_per_task: int,
+                       seed: int) -> pd.DataFrame:
+    """`n_per_task` positions per task inside the convex hull of that task's `positions`:
+    each a random convex combination (flat Dirichlet weights) of three of them, every object
+    column mixed with the same weights (so a task's objects keep their relative layout on
+    average). The planner is asked about any position of its trained workspace, not only the
+    demonstrated ones, and the networks' plans between training positions can be faster than
+    at any of them; calibrating on these too keeps such requests inside the limits.
+
+    Returns rows with ``task``, ``position_index`` (numbered after the task's own) and
+    `columns`; an empty frame when `n_per_task` is 0.
+    """
+    rng = np.random.default_rng([seed, 404])
+    frames = []
+    for task_id in TASKS:
+        pos = positions[positions["task"] == task_id]
+        if pos.empty or n_per_task == 0:
+            continue
+        values = pos[list(columns)].to_numpy(float)  # (P, C), NaN where the task has no object
+        picks = rng.integers(0, len(pos), (n_per_task, 3))
+        weights = rng.dirichlet(np.ones(3), n_per_task)  # (n, 3)
+        mixed = np.einsum("nk,nkc->nc", weights, values[picks])
+        first = int(pos["position_index"].max()) + 1
+        frame = pd.DataFrame(mixed, columns=list(columns))
+        frame.insert(0, "position_index", np.arange(first, first + n_per_task))
+        frame.insert(0, "task", task_id)
+        frames.append(frame)
+    if not frames:
+        return positions.iloc[:0][["task", "position_index", *columns]]
+    return pd.concat(frames, ignore_index=True)
 
 
 def scaled_taus(taus: Sequence[float], subtasks: Sequence[str],

@@ -37,7 +37,11 @@ from pipeline.planner.runtime import (
     rest_errors,
     rest_posture_from_params,
 )
-from pipeline.planner.time_scale import calibrate_time_scale, training_positions
+from pipeline.planner.time_scale import (
+    calibrate_time_scale,
+    interior_positions,
+    training_positions,
+)
 from pipeline.train import networks as nn
 from pipeline.train import split
 from pipeline.train.errors import TrainInputError
@@ -312,9 +316,11 @@ def main(argv: list[str] | None = None) -> int:
     time_scale_figures: dict[str, Any] = {}
     ts = params.planner.time_scale
     if ts.enabled:
-        # Calibrated on the training positions × the GCA-sim arms, never the evaluation
-        # positions the scoreboard uses (pipeline.planner.time_scale).
+        # Calibrated on the training positions and positions inside their hull × the GCA-sim
+        # arms, never the evaluation positions the scoreboard uses (pipeline.planner.time_scale).
         calibration = training_positions(episodes, split_df, OBJECT_COLUMNS)
+        calibration = pd.concat([calibration, interior_positions(
+            calibration, OBJECT_COLUMNS, ts.interior_per_task, params.seed)], ignore_index=True)
         qdd_max = params.executability.acceleration_deg_s2
         scale, time_scale_figures = calibrate_time_scale(
             planner, calibration, subjects[["upper_arm_m", "forearm_m"]].to_numpy(float),
