@@ -60,7 +60,8 @@ def _setup() -> dict[str, Any]:
         ids = [subtasks.index(s.id) for s in task.subtasks if s.id in subtasks]
         ctx = stage.task_contexts(inputs["eval_positions"], task_id)[:POSITIONS_PER_TASK]
         if ids and len(ctx):
-            parts.append(freeze.chained_requests(safes["zero_start"].planner, ids, ctx, gca, rest))
+            parts.append(freeze.stacked_requests(freeze.chained_plans(
+                safes["zero_start"].planner, ids, ctx, gca, rest)))
     requests = tuple(torch.cat([p[k] for p in parts]) for k in range(5))
     return {"safes": safes, "requests": requests}
 

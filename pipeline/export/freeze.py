@@ -59,19 +59,14 @@ def chained_plans(
                 q0 = q[rows, n_valid - 1].clone()
 
 
-def chained_requests(
-    planner: nn.Module,
-    subtask_indices: Sequence[int],
-    contexts: np.ndarray,
-    arms: np.ndarray,
-    rest: np.ndarray,
-    chunk: int = 256,
+def stacked_requests(
+    plans: Iterable[tuple[tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor]],
 ) -> tuple[torch.Tensor, ...]:
-    """The planner inputs of every step of `chained_plans`, rows grouped by chunk then subtask:
-    index (R,), context (R, 6), arm_lengths (R, 2), q_start (R, 5), qd_start (R, 5)."""
+    """The planner inputs of every step of `plans` (`chained_plans`), stacked in their order
+    (chunk, then subtask): index (R,), context (R, 6), arm_lengths (R, 2), q_start (R, 5),
+    qd_start (R, 5)."""
     out: list[list[torch.Tensor]] = [[], [], [], [], []]
-    for request, _q, _n_valid in chained_plans(planner, subtask_indices, contexts, arms, rest,
-                                               chunk):
+    for request, _q, _n_valid in plans:
         for k, t in enumerate(request):
             out[k].append(t)
     return tuple(torch.cat(parts) for parts in out)
@@ -160,7 +155,7 @@ def chained_batches(
     subtask_indices: Sequence[int], contexts: np.ndarray, arms: np.ndarray, rest: np.ndarray,
     chunk: int = 256,
 ) -> list[ChainedBatch]:
-    """The (position, arm) pairs of one task as `chained_requests` orders them, cut in chunks."""
+    """The (position, arm) pairs of one task as `chained_plans` orders them, cut in chunks."""
     n_arm = len(arms)
     ctx_all = np.repeat(np.asarray(contexts, float), n_arm, 0)
     arm_all = np.tile(np.asarray(arms, float), (len(contexts), 1))
@@ -174,13 +169,13 @@ def chained_reference(
     safe: nn.Module, batch: ChainedBatch
 ) -> Iterator[tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]]:
     """``(request, reference)`` of each subtask of `batch`, in order: the requests
-    `chained_requests` builds (each subtask starts where the unguarded planner's previous plan
+    `chained_plans` builds (each subtask starts where the unguarded planner's previous plan
     ends) and `safe`'s answer to them (q, qd, n_valid, status), computed once for both."""
     planner = safe.planner
     ctx = torch.as_tensor(batch.contexts)
     arm = torch.as_tensor(batch.arms)
     q0 = torch.as_tensor(batch.starts)
-    qd0 = torch.zeros_like(q0)  # chained at rest, as `chained_requests` and `evaluate` chain
+    qd0 = torch.zeros_like(q0)  # chained at rest, as `chained_plans` and `evaluate` chain
     rows = torch.arange(len(ctx))
     for s in batch.subtask_indices:
         index = torch.full((len(ctx),), int(s), dtype=torch.int64)

@@ -24,7 +24,7 @@ import torch
 from pipeline.core import kinematics as kin
 from pipeline.core import viz
 from pipeline.core.tasks import TASKS
-from pipeline.export.freeze import chained_requests
+from pipeline.export.freeze import chained_plans, stacked_requests
 from pipeline.planner.envelope import rest_postures, status_reasons
 
 STAGE = "export"
@@ -67,7 +67,8 @@ def plan_cases(params: Any, planner: Any, frozen: Any, inputs: dict, subtasks: l
         ctx = task_contexts(inputs["eval_positions"], task_id)[: ep.rerun_positions_per_task]
         if not ids or len(ctx) == 0:
             continue
-        req = chained_requests(planner, [subtasks.index(s) for s in ids], ctx, arm, rest)
+        req = stacked_requests(chained_plans(planner, [subtasks.index(s) for s in ids], ctx,
+                                             arm, rest))
         with torch.no_grad():
             ref = planner(*req)
         got = frozen(*req)

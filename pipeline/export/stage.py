@@ -367,7 +367,7 @@ def _example_requests(planner, subtasks: list[str], inputs: dict, gca_arms: np.n
                       ) -> tuple[torch.Tensor, ...] | None:
     """The chained evaluation requests `example_request` scans for `subtask`: those of its task
     on only as many evaluation positions as its first `scan` rows need (each row's chain depends
-    on its own position and arm, and the first chunk of `freeze.chained_requests` is the same
+    on its own position and arm, and the first chunk of `freeze.chained_plans` is the same
     one as on all positions), so the manifest's example is the one all requests give, without
     planning them all before the parity pass does."""
     task_id = SUBTASKS[subtasks[subtask]].task
@@ -376,8 +376,9 @@ def _example_requests(planner, subtasks: list[str], inputs: dict, gca_arms: np.n
     if len(ctx) == 0 or len(gca_arms) == 0:
         return None
     n_pos = -(-scan // len(gca_arms))
-    return freeze.chained_requests(planner, [subtasks.index(s) for s in ids], ctx[:n_pos],
-                                   gca_arms, rest_postures(rest_q, gca_arms))
+    return freeze.stacked_requests(freeze.chained_plans(
+        planner, [subtasks.index(s) for s in ids], ctx[:n_pos], gca_arms,
+        rest_postures(rest_q, gca_arms)))
 
 
 def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...] | None, subtask: int,

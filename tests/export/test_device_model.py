@@ -38,7 +38,7 @@ def _request_and_plan(root: Path):
     rest = rest_postures(rest_posture_from_params(params, inputs["demos"]), arms)
     ctx = stage.task_contexts(inputs["eval_positions"], "drink")[:1]
     ids = [list(planner.subtasks).index("1-1")]
-    req = freeze.chained_requests(planner, ids, ctx, arms, rest)
+    req = freeze.stacked_requests(freeze.chained_plans(planner, ids, ctx, arms, rest))
     with torch.no_grad():
         q, _, n_valid = planner(*req)
     return params, req, q.numpy(), int(n_valid[0])

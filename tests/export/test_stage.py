@@ -86,7 +86,8 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
             tri = Delaunay(train[:, k:k + 2])
             inside &= tri.find_simplex(evals[:, k:k + 2]) >= 0
         ids = [frozen.subtasks.index(s.id) for s in task.subtasks]
-        req = freeze.chained_requests(planner, ids, evals, arms, rest, chunk=10_000)
+        req = freeze.stacked_requests(freeze.chained_plans(planner, ids, evals, arms, rest,
+                                                           chunk=10_000))
         status = frozen(*req)[3].reshape(len(ids), len(evals), len(arms))
         assert (status[:, inside] == 0).all(), f"{task_id}: an in-hull position is refused"
         n_checked += int(inside.sum())
