@@ -186,8 +186,8 @@ plots:
       title: Validation loss per iteration, Levenberg-Marquardt vs Adam
       x: iteration
       y:
-        reports/train_curves/lm.csv: val_loss
-        reports/train_curves/adam.csv: val_loss
+        reports/train_curves/lm.csv: val_mse
+        reports/train_curves/adam.csv: val_mse
   - evaluate_ca_position_error:
       title: CA position error per evaluation position [mm]
       template: scatter

@@ -65,6 +65,21 @@ def test_every_stage_writes_outputs_metrics_and_a_verified_recording(repo) -> No
         assert figure.name in report
 
 
+def test_every_declared_plot_renders_without_errors(repo) -> None:
+    """`dvc plots show --json`, as a data scientist compares runs: every plot of dvc.yaml is
+    rendered from the run's files, with data, and DVC reports no error (a field named in
+    dvc.yaml that the CSV lacks is a `FieldNotFoundError` there, not a failure)."""
+    shown = json.loads(run(["dvc", "plots", "show", "--json"], repo).stdout)
+    assert not shown.get("errors"), shown.get("errors")
+    declared = set()
+    for entry in yaml.safe_load((repo / "dvc.yaml").read_text())["plots"]:
+        declared |= set(entry)
+    assert declared <= set(shown["data"]), sorted(declared - set(shown["data"]))
+    for name in declared:
+        for rendered in shown["data"][name]:
+            assert rendered["type"] == "vega" and rendered["content"]["data"]["values"], name
+
+
 def test_second_repro_is_a_no_op_and_forced_runs_reproduce_hashes(repo) -> None:
     status = run(["dvc", "status", "--json"], repo).stdout
     assert json.loads(status) == {}, status
