@@ -96,6 +96,7 @@ bool inside_by_rounding_margin(const JointRollout& t, double q0, double goal, do
 EXO_HOT void write_sample_major(const double* __restrict q, const double* __restrict qd,
                                 std::int64_t n, std::int64_t T, double* __restrict q_out,
                                 double* __restrict qd_out) {
+  static_assert(kJoints == 5, "write_sample_major reads the five joints' rows by name");
   const double *q0 = q, *q1 = q + T, *q2 = q + 2 * T, *q3 = q + 3 * T, *q4 = q + 4 * T;
   const double *v0 = qd, *v1 = qd + T, *v2 = qd + 2 * T, *v3 = qd + 3 * T, *v4 = qd + 4 * T;
   for (std::int64_t t = 0; t < n; ++t) {
