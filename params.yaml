@@ -246,6 +246,8 @@ train:                       # networks + Levenberg-Marquardt (paper 2.3.2.2-2.3
     combine: average         # average: the restarts' mean (one net of restarts x hidden) | best
     weight_decay: 0.0        # ridge on every parameter (0: plain least squares, the paper's)
     sample_block: 64         # samples per block of the J^T J sums: flat memory at any size; 64 was fastest of 32-4096 at 4x
+    regularisation: early_stopping  # | bayesian: MacKay evidence (trainbr), an alpha per group (hidden, goal, DMP), no early stop
+    bayes_tolerance: 1.0e-4  # bayesian: stop when gamma, E_D, E_W change < this (relative) over 5 accepted steps
   adam: {lr: 0.01, max_epochs: 3000, patience: 300}   # comparison only
   reference_gp: {enabled: true, optimizer_restarts: 2}   # comparison only: a GP of the goal, same split and scoring
   rerun_test_trials: 3       # test trials per task recorded in reports/rerun/train.rrd

@@ -34,6 +34,17 @@ dataset size (issue 18).
 Stopping per network (Lourakis): ‖Jᵀε‖∞ < ε₁, ‖δ‖ < ε₂ ‖p‖, N_MAX iterations, or no better
 validation loss in `patience` accepted steps (early stopping); the parameters with the best
 validation loss are returned. Seeded restarts run side by side in the same batch.
+
+Bayesian regularisation (params ``train.lm.regularisation: bayesian``)
+---------------------------------------------------------------------
+MacKay (1992) / Foresee & Hagan (1997), as MATLAB ``trainbr``: each network minimises
+β E_D + Σ_g α_g E_W,g, E_D = Σ ε² (= 2 · cost), E_W,g = Σ p² over the parameter groups
+`BAYES_GROUPS` — the hidden layer [W1 | b1], the goal's output row, the DMP-weight rows — with
+α, β re-estimated from the evidence after every accepted step (`evidence_update`). Divided by 2β
+it is the cost above plus a ridge λ_g = α_g/β per group, so the step is the same Schur solve
+with a per-parameter ridge on the hidden block and a per-output one on D_o (which keeps ÃᵀÃ's
+eigenvectors), and tr_g((JᵀJ + Λ)⁻¹), the evidence's traces, come from the same pieces
+(`_inverse_traces`). No early stopping on validation; stop when γ, E_D and E_W have settled.
 """
 
 from __future__ import annotations
@@ -360,21 +371,54 @@ def _regularised(ne: _Normal, nets: Nets, lam: float) -> _Normal:
                    cost)
 
 
-def _solve_damped(ne: _Normal, mu: torch.Tensor) -> torch.Tensor:
-    """δ (K, P) solving (μI + JᵀJ) δ = −Jᵀε (eqs 17–18) by the Schur complement.
+def _schur_pieces(ne: _Normal, mu: torch.Tensor, ridge_v: torch.Tensor | None = None,
+                  ridge_u: torch.Tensor | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The output blocks' eigen-decomposition and the Schur complement of μI + Λ + JᵀJ.
 
-    D_o = c_o ÃᵀÃ + μI shares the eigenvectors V of ÃᵀÃ for every output, so
-    D_o⁻¹ = V diag(1 / (c_o λ + μ)) Vᵀ and the Schur complement of the output block,
-    Σ_o H_uv,oᵀ D_o⁻¹ H_uv,o, reduces to small einsums.
+    D_o = c_o ÃᵀÃ + (μ + ridge_u,o) I shares the eigenvectors V of ÃᵀÃ for every output o (a
+    per-output ridge keeps that: it only shifts the eigenvalues), so
+    D_o⁻¹ = V diag(d_o) Vᵀ with d_o = 1 / (c_o λ + μ + ridge_u,o), and the Schur complement
+    S = A − Σ_o H_uv,oᵀ D_o⁻¹ H_uv,o of the output block reduces to small einsums.
+
+    Parameters
+    ----------
+    ne : the normal equations of K networks
+    mu : (K,) damping
+    ridge_v : (K, M(I+1)) per-parameter ridge on the hidden block (None: 0)
+    ridge_u : (K, O) per-output ridge on the output rows (None: 0)
+
+    Returns
+    -------
+    vec (K, M+1, M+1) eigenvectors V, d (K, O, M+1), f = VᵀE (K, M+1, M, I+1), S (K, Pv, Pv)
     """
     k, _, hidden, n_i1 = ne.e.shape
     pv = hidden * n_i1
     lam, vec = torch.linalg.eigh(ne.gram)  # (K, M+1), (K, M+1, M+1)
-    d = 1.0 / (ne.c[..., None] * lam[:, None, :].clamp_min(0) + mu[:, None, None])  # (K, O, L)
+    shift = mu[:, None, None] if ridge_u is None else mu[:, None, None] + ridge_u[..., None]
+    d = 1.0 / (ne.c[..., None] * lam[:, None, :].clamp_min(0) + shift)  # (K, O, L)
     f = torch.einsum("kgl,kghi->klhi", vec, ne.e)  # Vᵀ E
     wl = torch.einsum("ko,kol,koh,kog->klhg", ne.c**2, d, ne.w2, ne.w2)
     corr = torch.einsum("klhi,klhg,klgj->khigj", f, wl, f).reshape(k, pv, pv)
-    schur = ne.h_vv - corr + mu[:, None, None] * torch.eye(pv, dtype=DTYPE)
+    if ridge_v is None:
+        schur = ne.h_vv - corr + mu[:, None, None] * torch.eye(pv, dtype=DTYPE)
+    else:
+        schur = ne.h_vv - corr + torch.diag_embed(mu[:, None] + ridge_v)
+    return vec, d, f, schur
+
+
+def _solve_damped(ne: _Normal, mu: torch.Tensor, ridge_v: torch.Tensor | None = None,
+                  ridge_u: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """δ (K, P) solving (μI + Λ + JᵀJ) δ = −Jᵀε (eqs 17–18) by the Schur complement.
+
+    Λ is diagonal: ``ridge_v`` (K, M(I+1)) on the hidden block and ``ridge_u`` (K, O), one
+    value per output row (the Bayesian prior's α_g/β, `train_lm`); None is 0 (the plain step,
+    the same operations as before the ridge existed, so early stopping is bit for bit).
+    Returns δ and whether each network's solve succeeded (K,) bool.
+    """
+    k, _, hidden, n_i1 = ne.e.shape
+    pv = hidden * n_i1
+    vec, d, _, schur = _schur_pieces(ne, mu, ridge_v, ridge_u)
 
     def dinv(v: torch.Tensor) -> torch.Tensor:  # D_o⁻¹ v_o for v (K, O, M+1)
         return torch.einsum("kgl,kol,khl,koh->kog", vec, d, vec, v)
@@ -395,6 +439,42 @@ def _solve_damped(ne: _Normal, mu: torch.Tensor) -> torch.Tensor:
     return torch.where(ok[:, None], delta, torch.zeros_like(delta)), ok
 
 
+def _inverse_traces(ne: _Normal, ridge_v: torch.Tensor, ridge_u: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Block traces of H⁻¹, H = JᵀJ + Λ (undamped), from the Schur pieces, never forming H.
+
+    For H = [[A, B], [Bᵀ, D]] with D = blockdiag(D_o) and S = A − B D⁻¹ Bᵀ, the hidden block
+    of H⁻¹ is S⁻¹ and the o-th output block is D_o⁻¹ + D_o⁻¹ B_oᵀ S⁻¹ B_o D_o⁻¹, whose trace
+    is tr(D_o⁻¹) + tr(S⁻¹ B_o D_o⁻² B_oᵀ). In the eigenbasis of ÃᵀÃ,
+    (B_o V)[(h, i), l] = c_o W2[o, h] f[l, h, i] (f = VᵀE), so the second term is
+    c_o² Σ_l d_ol² Σ_hg W2[o, h] W2[o, g] q[l, h, g] with q[l] = f[l] S⁻¹ f[l]ᵀ over (i, j).
+
+    Parameters
+    ----------
+    ne : the normal equations of K networks
+    ridge_v : (K, M(I+1)), ridge_u : (K, O) the diagonal Λ; it must make H positive definite
+        (padded parameters, whose JᵀJ rows are zero, need a positive ridge; they decouple, so
+        its value never changes a real parameter's numbers)
+
+    Returns
+    -------
+    diag_v : (K, M(I+1)) the diagonal of S⁻¹ (the hidden block of H⁻¹)
+    trace_u : (K, O) tr of each output row's block of H⁻¹
+    ok : (K,) bool, the Cholesky factorisation of S succeeded
+    """
+    k, _, hidden, n_i1 = ne.e.shape
+    pv = hidden * n_i1
+    _, d, f, schur = _schur_pieces(ne, torch.zeros_like(ne.cost), ridge_v, ridge_u)
+    chol, info = torch.linalg.cholesky_ex(schur)
+    ok = info == 0
+    chol = torch.where(ok[:, None, None], chol, torch.eye(pv, dtype=DTYPE))
+    s_inv = torch.cholesky_inverse(chol)
+    q = torch.einsum("klhi,khigj,klgj->klhg", f, s_inv.reshape(k, hidden, n_i1, hidden, n_i1),
+                     f)
+    extra = torch.einsum("ko,kol,koh,kog,klhg->ko", ne.c**2, d**2, ne.w2, ne.w2, q)
+    return torch.diagonal(s_inv, dim1=1, dim2=2), d.sum(-1) + extra, ok
+
+
 def lm_step(nets: Nets, problem: Problem, mu: torch.Tensor, sample_block: int = SAMPLE_BLOCK
             ) -> tuple[Nets, torch.Tensor]:
     """One undamped-acceptance LM step: the proposed networks and the step δ (K, P)."""
@@ -404,8 +484,10 @@ def lm_step(nets: Nets, problem: Problem, mu: torch.Tensor, sample_block: int = 
     return _unflatten(_flatten(nets) + delta, hidden, n_in, n_out), delta
 
 
-def dense_lm_step(nets: Nets, problem: Problem, mu: torch.Tensor) -> torch.Tensor:
-    """The same step δ (K, P) from explicit ``torch.func.jacrev`` Jacobians (reference, slow)."""
+def dense_jacobian(nets: Nets, problem: Problem) -> tuple[torch.Tensor, torch.Tensor]:
+    """J (K, S·O, P) and ε (K, S·O) from ``torch.func.jacrev`` (reference for the tests, slow).
+
+    Columns in `_flatten` order; padded inputs give zero columns."""
     from torch.func import jacrev, vmap
 
     hidden, n_in, n_out = nets.W1.shape[1], nets.W1.shape[2], nets.W2.shape[1]
@@ -419,13 +501,230 @@ def dense_lm_step(nets: Nets, problem: Problem, mu: torch.Tensor) -> torch.Tenso
         return (r * m[:, None] * c.sqrt()[None, :]).flatten()
 
     args = (problem.x, problem.y, problem.sample_mask, problem.out_weight, im)
-    jac = vmap(jacrev(residual))(p, *args)  # (K, S*O, P)
-    eps = vmap(residual)(p, *args)
-    eye = torch.eye(p.shape[1], dtype=DTYPE)
+    return vmap(jacrev(residual))(p, *args), vmap(residual)(p, *args)
+
+
+def dense_lm_step(nets: Nets, problem: Problem, mu: torch.Tensor) -> torch.Tensor:
+    """The same step δ (K, P) from explicit ``torch.func.jacrev`` Jacobians (reference, slow)."""
+    jac, eps = dense_jacobian(nets, problem)  # (K, S*O, P), (K, S*O)
+    eye = torch.eye(jac.shape[2], dtype=DTYPE)
     jtj = jac.transpose(1, 2) @ jac
     # Padded inputs give zero columns of J; μI keeps N regular there (δ = 0).
     rhs = -(jac.transpose(1, 2) @ eps[..., None])
     return torch.linalg.solve(jtj + mu[:, None, None] * eye, rhs)[..., 0]
+
+
+# --------------------------------------------------------------------------- Bayesian evidence
+
+# The prior's parameter groups, one α each (MacKay 1992 §6 "multiple regularisers"): the goal
+# output and the DMP-weight outputs live on different scales and smoothness, so one α for all
+# would let the 20 DMP rows set the goal row's prior.
+BAYES_GROUPS = ("hidden", "goal", "dmp")
+REGULARISATION_MODES = ("early_stopping", "bayesian")
+# Relative change of γ, E_D and E_W per accepted step below which the evidence has settled, and
+# how many consecutive accepted steps it must stay below (params train.lm.bayes_tolerance).
+BAYES_TOLERANCE = 1e-4
+BAYES_SETTLE_STEPS = 5
+_TINY = 1e-300
+
+
+def parameter_groups(in_mask: torch.Tensor, out_weight: torch.Tensor, hidden: int
+                     ) -> torch.Tensor:
+    """The prior group of every parameter (K, P) long, in `_flatten` order.
+
+    0: the hidden layer [W1 | b1] (the real inputs' weights and the biases), 1: the goal's
+    output row [W2 | b2][0] (output 0 is Q, `NetworkData`), 2: the DMP-weight rows; −1: padding
+    (the weights of padded inputs, in_mask 0, and the rows of padded outputs, out_weight 0),
+    never a parameter of the prior: they count in no N_g and no E_W,g.
+
+    Parameters
+    ----------
+    in_mask : (K, I) 1/0; out_weight : (K, O) ≥ 0; hidden : M
+    """
+    k, n_in = in_mask.shape
+    n_out = out_weight.shape[1]
+    real_v = torch.cat([in_mask > 0, torch.ones(k, 1, dtype=torch.bool)], -1)  # (K, I+1)
+    v = torch.where(real_v, 0, -1)[:, None, :].expand(k, hidden, n_in + 1)
+    rows = torch.full((k, n_out), 2, dtype=torch.long)
+    rows[:, 0] = 1
+    rows = torch.where(out_weight > 0, rows, -1)
+    u = rows[:, :, None].expand(k, n_out, hidden + 1)
+    return torch.cat([v.reshape(k, -1), u.reshape(k, -1)], -1)
+
+
+def _one_hot(groups: torch.Tensor) -> torch.Tensor:
+    """(K, P, G) float: parameter p in group g (padding, −1, in none)."""
+    return (groups[..., None] == torch.arange(len(BAYES_GROUPS))).to(DTYPE)
+
+
+def evidence_update(trace: torch.Tensor, e_d: torch.Tensor, e_w: torch.Tensor, n: torch.Tensor,
+                    n_params: torch.Tensor, alpha: torch.Tensor, beta: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """MacKay's re-estimation of the hyperparameters (Foresee & Hagan 1997, MATLAB trainbr).
+
+    For F = β E_D + Σ_g α_g E_W,g with E_D = Σ ε², E_W,g = Σ_{p ∈ g} p² and the Gauss–Newton
+    Hessian A = β JᵀJ + Σ_g α_g I_g (both without ½: the stationary point of the log evidence
+    (N_g/2) log α_g + (n/2) log β − F(p*) − ½ log det A in α_g and β is the fixed point below):
+
+        γ_g = N_g − α_g tr_g(A⁻¹),  α_g = γ_g / (2 E_W,g),  β = (n − γ) / (2 E_D),  γ = Σ_g γ_g.
+
+    A pure function of the traces, so the closed-form linear case (JᵀJ = XᵀX) can call it
+    (`dense_evidence_update`) as the trainer does with the Schur-complement traces.
+
+    Parameters
+    ----------
+    trace : (K, G) tr_g(A⁻¹) over each group's diagonal block (unused where α_g = 0)
+    e_d : (K,) Σ ε²; e_w : (K, G) Σ_g p²
+    n : (K,) number of residual terms; n_params : (K, G) N_g
+    alpha : (K, G), beta : (K,) the hyperparameters A was formed with
+
+    Returns
+    -------
+    alpha (K, G), beta (K,), gamma (K, G) the new estimates and the effective parameters γ_g.
+    With α_g = 0 (the start, plain least squares) γ_g = N_g, trainbr's first guess. A group
+    without parameters keeps α_g = 0; where n ≤ γ (more effective parameters than residuals) β
+    falls back to 1, as in trainbr.
+    """
+    gamma = torch.where(alpha > 0, n_params - alpha * trace, n_params)
+    # 0 ≤ γ_g ≤ N_g exactly (A ⪰ diag α); the clamp only removes rounding.
+    gamma = torch.minimum(gamma.clamp_min(0.0), n_params)
+    alpha_new = torch.where(n_params > 0, gamma / (2 * e_w.clamp_min(_TINY)),
+                            torch.zeros_like(gamma))
+    excess = n - gamma.sum(1)
+    beta_new = torch.where(excess > 0, excess / (2 * e_d.clamp_min(_TINY)),
+                           torch.ones_like(beta))
+    return alpha_new, beta_new, gamma
+
+
+def dense_evidence_update(jtj: torch.Tensor, groups: torch.Tensor, e_d: torch.Tensor,
+                          e_w: torch.Tensor, n: torch.Tensor, alpha: torch.Tensor,
+                          beta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`evidence_update` from a dense Gauss–Newton matrix JᵀJ (K, P, P) and the parameter
+    groups (K, P) (`parameter_groups`; −1 padding, which gets a unit diagonal: its rows of JᵀJ
+    are zero, so it decouples). The reference of the Schur-complement traces, and the linear
+    case's exact solver (JᵀJ = XᵀX)."""
+    onehot = _one_hot(groups)
+    diag = torch.einsum("kpg,kg->kp", onehot, alpha) + (groups < 0).to(DTYPE)
+    a = beta[:, None, None] * jtj + torch.diag_embed(diag)
+    a_inv = torch.cholesky_inverse(torch.linalg.cholesky(a))
+    trace = torch.einsum("kp,kpg->kg", torch.diagonal(a_inv, dim1=1, dim2=2), onehot)
+    return evidence_update(trace, e_d, e_w, n, onehot.sum(1), alpha, beta)
+
+
+@dataclass
+class _Evidence:
+    """Per-network state of the Bayesian regularisation in `train_lm` (R·K networks).
+
+    The trainer minimises F/(2β) = ½ Σ ε² + ½ Σ_g λ_g E_W,g with λ_g = α_g / β: the existing
+    cost with a per-group ridge, so the LM step is the Schur-complement solve with
+    Λ = diag(λ) and the gain ratio is unchanged in form. E_D = 2 · `_Normal.cost`.
+    """
+
+    groups: torch.Tensor  # (KK, P) long, `parameter_groups`
+    onehot: torch.Tensor  # (KK, P, G)
+    n_params: torch.Tensor  # (KK, G) N_g, real parameters only
+    n_res: torch.Tensor  # (KK,) n, real residual terms
+    alpha: torch.Tensor  # (KK, G)
+    beta: torch.Tensor  # (KK,)
+    gamma: torch.Tensor  # (KK, G) effective parameters of the last re-estimation
+    last: torch.Tensor  # (KK, 3) γ, E_D, E_W at the previous re-estimation (NaN: none yet)
+    settled: torch.Tensor  # (KK,) long, consecutive accepted steps with every change < tol
+
+    @classmethod
+    def start(cls, train: Problem, rows: torch.Tensor, hidden: int) -> _Evidence:
+        """α = 0, β = 1, γ = N: the state `reestimate` turns into MATLAB trainbr's start
+        (α_g = N_g / 2E_W,g, β = (n − N) / 2E_D at the initial parameters, `train_lm`)."""
+        groups = parameter_groups(train.in_mask, train.out_weight, hidden)[rows]
+        onehot = _one_hot(groups)
+        n_params = onehot.sum(1)
+        # n counts the residual terms (real samples x real outputs), not Σ c_o: c_o is a known
+        # relative precision of output o (the noise precision of output o is 2βc_o), and the
+        # likelihood's normaliser Σ ½ log(βc_o) has the β-derivative n/(2β) whatever c_o is.
+        n_res = (train.sample_mask.sum(1) * (train.out_weight > 0).sum(1).to(DTYPE))[rows]
+        kk, g = n_params.shape
+        return cls(groups, onehot, n_params, n_res, torch.zeros(kk, g, dtype=DTYPE),
+                   torch.ones(kk, dtype=DTYPE), n_params.clone(),
+                   torch.full((kk, 3), math.nan, dtype=DTYPE),
+                   torch.zeros(kk, dtype=torch.long))
+
+    def ridge(self, idx: torch.Tensor | None = None) -> torch.Tensor:
+        """λ per parameter (K, P): α_g / β of its group, 0 on padding."""
+        onehot, alpha, beta = ((self.onehot, self.alpha, self.beta) if idx is None else
+                               (self.onehot[idx], self.alpha[idx], self.beta[idx]))
+        return torch.einsum("kpg,kg->kp", onehot, alpha / beta[:, None])
+
+    def regularised(self, ne: _Normal, nets: Nets, idx: torch.Tensor | None = None) -> _Normal:
+        """The normal equations of ½ Σ ε² + ½ Σ λ p² (the prior's JᵀJ part, Λ, is added to
+        the damping by the solver)."""
+        ridge = self.ridge(idx)
+        p = _flatten(nets)
+        g = ridge * p
+        pv = ne.g_v[0].numel()
+        return _Normal(ne.g_v + g[:, :pv].reshape(ne.g_v.shape),
+                       ne.g_u + g[:, pv:].reshape(ne.g_u.shape), ne.h_vv, ne.gram, ne.e, ne.w2,
+                       ne.c, ne.cost + 0.5 * (g * p).sum(1))
+
+    def objective(self, scaled_cost: torch.Tensor, idx: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+        """β E_D + Σ α_g E_W,g from the scaled cost F / (2β) the solver minimises."""
+        return 2 * (self.beta if idx is None else self.beta[idx]) * scaled_cost
+
+    def reestimate(self, idx: torch.Tensor, ne: _Normal, nets: Nets, tolerance: float) -> None:
+        """Re-estimate α, β, γ of the networks `idx` at their (accepted) parameters `nets`
+        from their unregularised normal equations `ne`, and count whether they settled."""
+        ridge = self.ridge(idx)
+        groups, onehot = self.groups[idx], self.onehot[idx]
+        # Padding gets a unit ridge so H is regular; its rows of JᵀJ are zero, so it decouples.
+        ridge = ridge + (groups < 0).to(DTYPE)
+        trace_h, ok = group_traces(ne, groups, ridge)
+        # tr_g((βJᵀJ + Σ α I)⁻¹) = tr_g((JᵀJ + Λ)⁻¹) / β.
+        beta = self.beta[idx]
+        trace = trace_h / beta[:, None]
+        p2 = _flatten(nets) ** 2
+        e_w = torch.einsum("kp,kpg->kg", p2, onehot)
+        e_d = 2 * ne.cost
+        alpha_old = self.alpha[idx]
+        alpha, beta_new, gamma = evidence_update(trace, e_d, e_w, self.n_res[idx],
+                                                 self.n_params[idx], alpha_old, beta)
+        # A failed factorisation (never expected: Λ > 0 makes H definite) keeps the old values;
+        # at α = 0 the trace is not used.
+        ok = ok | (alpha_old == 0).all(1)
+        ok = ok & torch.isfinite(alpha).all(1) & torch.isfinite(beta_new)
+        self.alpha[idx] = torch.where(ok[:, None], alpha, alpha_old)
+        self.beta[idx] = torch.where(ok, beta_new, beta)
+        self.gamma[idx] = torch.where(ok[:, None], gamma, self.gamma[idx])
+        stats = torch.stack([self.gamma[idx].sum(1), e_d, e_w.sum(1)], 1)
+        last = self.last[idx]
+        change = ((stats - last).abs() / torch.maximum(stats.abs(), last.abs()).clamp_min(_TINY))
+        small = (change < tolerance).all(1)  # NaN (no previous estimate) is not small
+        self.settled[idx] = torch.where(small, self.settled[idx] + 1,
+                                        torch.zeros_like(self.settled[idx]))
+        self.last[idx] = stats
+
+
+def group_traces(ne: _Normal, groups: torch.Tensor, ridge: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """tr_g((JᵀJ + Λ)⁻¹) (K, G) per prior group from the Schur pieces (`_inverse_traces`).
+
+    Parameters
+    ----------
+    ne : the unregularised normal equations of K networks
+    groups : (K, P) `parameter_groups`
+    ridge : (K, P) the diagonal Λ, constant along each output row, positive on padding
+
+    Returns
+    -------
+    traces (K, G) and whether each network's factorisation succeeded (K,) bool
+    """
+    pv = ne.h_vv.shape[1]
+    diag_v, trace_u, ok = _inverse_traces(ne, ridge[:, :pv],
+                                          ridge[:, pv:].reshape(ne.g_u.shape)[..., 0])
+    onehot = _one_hot(groups)
+    # Every parameter of an output row is in the row's group: read it off the row's bias.
+    rows = onehot[:, pv:].reshape(groups.shape[0], ne.c.shape[1], -1, onehot.shape[2])[:, :, -1]
+    traces = (torch.einsum("kp,kpg->kg", diag_v, onehot[:, :pv])
+              + torch.einsum("ko,kog->kg", trace_u, rows))
+    return traces, ok
 
 
 # --------------------------------------------------------------------------- trainers
@@ -448,6 +747,13 @@ class TrainResult:
     wall_s: float
     history: list[tuple[int, float, float, float]] = field(default_factory=list)
     best_restart: torch.Tensor | None = None
+    # regularisation "bayesian" only (None otherwise), of the restart best on validation like
+    # `iterations`: γ = Σ_g γ_g the effective parameters (K,), N the real parameters (K,),
+    # α_g (K, G) and β (K,) of the last re-estimation, groups in `BAYES_GROUPS` order.
+    gamma: torch.Tensor | None = None
+    n_params: torch.Tensor | None = None
+    alpha: torch.Tensor | None = None
+    beta: torch.Tensor | None = None
 
 
 def _best_over_restarts(r: int, k: int, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -513,14 +819,32 @@ def train_lm(
     callback=None,
     combine: str = "best",
     sample_block: int = SAMPLE_BLOCK,
+    regularisation: str = "early_stopping",
+    bayes_tolerance: float = BAYES_TOLERANCE,
 ) -> TrainResult:
     """Train K networks by Levenberg–Marquardt, `restarts` seeded inits each, each restart
-    early-stopped on validation; keep the restart best on validation (``combine="best"``) or
-    the average of all restarts (``combine="average"``, see `average_restarts`).
+    early-stopped on validation (or regularised by the Bayesian evidence); keep the restart best
+    on validation (``combine="best"``) or the average of all restarts (``combine="average"``,
+    see `average_restarts`).
 
     With ``weight_decay`` λ > 0 the cost is F + ½λ‖p‖² (ridge on every parameter): its
     Gauss–Newton matrix is JᵀJ + λI and its gradient Jᵀε + λp, so each damped step solves
     ((μ + λ)I + JᵀJ) δ = −(Jᵀε + λp) with the same Schur-complement solver.
+
+    With ``regularisation="bayesian"`` (MacKay 1992; Foresee & Hagan 1997; MATLAB ``trainbr``)
+    each network minimises β E_D + Σ_g α_g E_W,g (E_D = Σ ε², E_W,g = Σ p² over the prior group
+    g of `BAYES_GROUPS`: hidden layer, goal row, DMP-weight rows; padding is in no group).
+    Divided by 2β it is the cost ½ Σ ε² plus a per-group ridge λ_g = α_g/β, so each damped
+    step solves (JᵀJ + Λ + μI) δ = −(Jᵀε + Λp). α, β start as in trainbr (γ = N at the
+    initial parameters: α_g = N_g / 2E_W,g, β = (n − N) / 2E_D, or 1 if n ≤ N); after every
+    accepted step α, β, γ are re-estimated at the new parameters (`evidence_update`, traces of
+    (JᵀJ + Λ)⁻¹ from the Schur pieces), and the next step's gain ratio compares costs under
+    those. A network stops when γ, E_D and E_W
+    all changed by less than ``bayes_tolerance`` (relative) over `BAYES_SETTLE_STEPS`
+    consecutive accepted steps ("settled"), or on the gradient, step, damping and max_iter
+    criteria; never on validation (``patience`` is unused): the networks returned are the last
+    accepted, their validation MSE is reported, and ``combine="best"`` still picks the restart
+    best on validation.
 
     Parameters
     ----------
@@ -529,9 +853,15 @@ def train_lm(
     seed : int
         Restart r starts from ``torch.Generator().manual_seed(seed + r)``.
     weight_decay : float
-        λ of the ridge term (0: the paper's plain least squares).
+        λ of the ridge term (0: the paper's plain least squares). Must be 0 with
+        ``regularisation="bayesian"``, whose evidence sets the ridge.
     callback : callable(iteration, cost (R*K,), accepted (R*K,)), optional
-        Called after every iteration (tests check monotone cost on accepted steps).
+        Called after every iteration (tests check monotone cost on accepted steps). With
+        ``regularisation="bayesian"`` it is called as ``callback(iteration, cost, accepted,
+        step_cost)``: ``cost`` is β E_D + Σ α_g E_W,g at the current networks under the
+        hyperparameters re-estimated there (those the next step uses), ``step_cost`` the same
+        objective under the hyperparameters of the step just taken, so
+        ``step_cost[t] <= cost[t - 1]`` on accepted steps (equal on rejected ones).
     combine : "best" | "average"
         With few training positions the restart chosen on a small validation set is partly
         chosen for that set's noise; the average of the restarts has lower variance (its
@@ -540,9 +870,20 @@ def train_lm(
     sample_block : int
         Samples per block of the normal-equation sums (memory, not results: blocks only
         reorder a floating-point sum).
+    regularisation : "early_stopping" | "bayesian"
+        See above; "early_stopping" is the trainer as before the option existed, bit for bit.
+    bayes_tolerance : float
+        Relative change of γ, E_D and E_W under which the evidence has settled.
     """
     if combine not in COMBINE_MODES:
         raise NNError(f"combine must be one of {COMBINE_MODES}, got {combine!r}")
+    if regularisation not in REGULARISATION_MODES:
+        raise NNError(f"regularisation must be one of {REGULARISATION_MODES}, "
+                      f"got {regularisation!r}")
+    bayes = regularisation == "bayesian"
+    if bayes and weight_decay != 0.0:
+        raise NNError("weight_decay must be 0 with regularisation='bayesian' (the evidence "
+                      f"sets the ridge per group), got {weight_decay}")
     t0 = time.perf_counter()
     train, val = train.compact(), val.compact()
     k, _, n_in = train.x.shape
@@ -558,7 +899,21 @@ def train_lm(
     rows = torch.arange(kk) % k
     sb = sample_block  # short name: it goes to every sum below
     lam = float(weight_decay)
-    ne = _regularised(_normal_equations(nets, train, sb, rows), nets, lam)
+    if bayes:
+        evidence = _Evidence.start(train, rows, hidden)
+        pv = hidden * (n_in + 1)
+        # The unregularised sums: the prior's terms change with α, β, so they are added anew.
+        raw = _normal_equations(nets, train, sb, rows)
+        # trainbr's start: γ = N at the initial parameters (α = 0 makes the update use no
+        # trace), so the first prior is the initialisation's own scale (α_g = N_g / 2E_W,g:
+        # prior variance = the mean square of the drawn weights). Not Foresee & Hagan's α = 0
+        # first step: an unregularised Gauss–Newton step from a random start can land in a
+        # large-weight basin (repetitions of a position differ only by tracker noise in the
+        # inputs) whose E_W the evidence then keeps (small α), measured on the committed data.
+        evidence.reestimate(torch.arange(kk), raw, nets, bayes_tolerance)
+        ne = evidence.regularised(raw, nets)
+    else:
+        ne = _regularised(_normal_equations(nets, train, sb, rows), nets, lam)
     mu = mu_init * ne.diag().max(1).values
     nu = torch.full((kk,), 2.0, dtype=DTYPE)
     best_val = mse(nets, val, rows, sb)
@@ -578,12 +933,24 @@ def train_lm(
         # Only the networks still running are computed (gathered, then scattered back).
         act = torch.nonzero(~done).flatten()
         ne_a, mu_a, nets_a, rows_a = ne.take(act), mu[act], _take(nets, act), rows[act]
-        delta, solved = _solve_damped(ne_a, mu_a + lam)
+        if bayes:
+            ridge_a = evidence.ridge(act)
+            delta, solved = _solve_damped(ne_a, mu_a, ridge_a[:, :pv],
+                                          ridge_a[:, pv:].reshape(ne_a.g_u.shape)[..., 0])
+        else:
+            delta, solved = _solve_damped(ne_a, mu_a + lam)
         p = _flatten(nets_a)
         small_step = solved & (delta.norm(dim=1) < eps_step * (p.norm(dim=1) + eps_step))
         candidate = _unflatten(p + delta, hidden, n_in, n_out)
-        ne_new = _regularised(_normal_equations(candidate, train, sb, rows_a), candidate, lam)
-        predicted = 0.5 * (delta * ((mu_a[:, None] + lam) * delta - ne_a.gradient())).sum(1)
+        if bayes:
+            raw_new = _normal_equations(candidate, train, sb, rows_a)
+            ne_new = evidence.regularised(raw_new, candidate, act)
+            # L(0) − L(δ) of the quadratic model with Hessian JᵀJ + Λ: ½ δᵀ(μδ − g).
+            predicted = 0.5 * (delta * (mu_a[:, None] * delta - ne_a.gradient())).sum(1)
+        else:
+            ne_new = _regularised(_normal_equations(candidate, train, sb, rows_a), candidate,
+                                  lam)
+            predicted = 0.5 * (delta * ((mu_a[:, None] + lam) * delta - ne_a.gradient())).sum(1)
         rho = (ne_a.cost - ne_new.cost) / predicted.clamp_min(1e-300)
         accept_a = (rho > 0) & torch.isfinite(ne_new.cost) & solved & ~small_step
         # Nielsen's damping update (Lourakis 2005).
@@ -595,6 +962,15 @@ def train_lm(
         nets = _put(nets, act, _select(accept_a, candidate, nets_a))
         accept = torch.zeros(kk, dtype=torch.bool)
         accept[act] = accept_a
+        if bayes:
+            raw = raw.put(act, raw_new.where(accept_a, raw.take(act)))
+            step_cost = evidence.objective(ne.cost)
+            moved = act[accept_a]
+            if len(moved):
+                evidence.reestimate(moved, raw.take(moved), _take(nets, moved), bayes_tolerance)
+            # The cost and gradient under the new α, β (deterministic: unchanged networks
+            # get the same numbers back).
+            ne = evidence.regularised(raw, nets)
         stepped = torch.zeros(kk, dtype=torch.bool)
         stepped[act] = small_step
         for i in torch.nonzero(stepped).flatten().tolist():
@@ -603,18 +979,31 @@ def train_lm(
         for i in torch.nonzero(blown).flatten().tolist():
             reason[i] = "damping"
         if callback is not None:
-            callback(it, ne.cost.clone(), accept.clone())
+            if bayes:
+                callback(it, evidence.objective(ne.cost), accept.clone(), step_cost)
+            else:
+                callback(it, ne.cost.clone(), accept.clone())
         v = best_val.clone()
         v[act] = mse(_take(nets, act), val, rows_a, sb)
-        better = accept & (v < best_val)
-        best_val = torch.where(better, v, best_val)
-        best_nets = _select(better, nets, best_nets)
-        best_iter = torch.where(better, torch.full_like(best_iter, it), best_iter)
-        since_best = torch.where(better, torch.zeros_like(since_best), since_best + accept.long())
-        early = (since_best >= patience) & ~done & ~stepped & ~blown
-        for i in torch.nonzero(early).flatten().tolist():
-            reason[i] = "early_stop"
-        done |= stepped | blown | early
+        if bayes:
+            # No early stopping: the current networks are the result; validation is reported.
+            best_val, best_nets = v, nets
+            best_iter = torch.where(accept, torch.full_like(best_iter, it), best_iter)
+            settled = (evidence.settled >= BAYES_SETTLE_STEPS) & ~done & ~stepped & ~blown
+            for i in torch.nonzero(settled).flatten().tolist():
+                reason[i] = "settled"
+            done |= stepped | blown | settled
+        else:
+            better = accept & (v < best_val)
+            best_val = torch.where(better, v, best_val)
+            best_nets = _select(better, nets, best_nets)
+            best_iter = torch.where(better, torch.full_like(best_iter, it), best_iter)
+            since_best = torch.where(better, torch.zeros_like(since_best),
+                                     since_best + accept.long())
+            early = (since_best >= patience) & ~done & ~stepped & ~blown
+            for i in torch.nonzero(early).flatten().tolist():
+                reason[i] = "early_stop"
+            done |= stepped | blown | early
         if combine == "average":
             train_now = mse(average_restarts(nets, restarts), train, sample_block=sb)
             val_now = mse(average_restarts(best_nets, restarts), val, sample_block=sb)
@@ -631,6 +1020,7 @@ def train_lm(
         val_best = mse(out, val, sample_block=sb)
     else:
         out = _gather_restart(best_nets, idx, restarts, k)
+    chosen = idx * k + torch.arange(k)  # the restart best on validation, per network
     return TrainResult(
         nets=out,
         train_mse=mse(out, train, sample_block=sb),
@@ -640,6 +1030,10 @@ def train_lm(
         wall_s=time.perf_counter() - t0,
         history=history,
         best_restart=idx,
+        gamma=evidence.gamma.sum(1)[chosen] if bayes else None,
+        n_params=evidence.n_params.sum(1)[chosen] if bayes else None,
+        alpha=evidence.alpha[chosen] if bayes else None,
+        beta=evidence.beta[chosen] if bayes else None,
     )
 
 

@@ -36,13 +36,26 @@ class LMParams(Section):
     eps_step: float = Field(default=1e-10, gt=0)  # eps2 on |delta| relative to |p|
     mu_init: float = Field(default=1e-3, gt=0)  # tau: mu0 = tau * max diag(J^T J)
     patience: int = Field(default=25, ge=1)  # accepted steps without a better validation loss
-    restarts: int = Field(default=3, ge=1, le=50)
+    restarts: int = Field(default=8, ge=1, le=50)
     # best: the restart best on validation; average: the mean of all restarts, one network of
     # restarts x hidden units (`pipeline.train.networks.average_restarts`)
     combine: Literal["best", "average"] = "average"
     weight_decay: float = Field(default=0.0, ge=0.0, le=10.0)  # ridge on every parameter
     # samples per block of the normal-equation sums: bounds memory, not the results
     sample_block: int = Field(default=64, ge=16, le=1_000_000)
+    # early_stopping: stop each restart on validation (patience); bayesian: MacKay/Foresee-Hagan
+    # evidence, one alpha per group (hidden, goal row, DMP rows) and beta re-estimated every
+    # accepted step, no early stopping (`pipeline.train.networks.train_lm`)
+    regularisation: Literal["early_stopping", "bayesian"] = "early_stopping"
+    # bayesian: stop when gamma, E_D and E_W change by less than this (relative) for 5 steps
+    bayes_tolerance: float = Field(default=1e-4, gt=0, lt=1)
+
+    @model_validator(mode="after")
+    def _one_regulariser(self) -> LMParams:
+        if self.regularisation == "bayesian" and self.weight_decay != 0.0:
+            raise ValueError("weight_decay must be 0 with regularisation: bayesian (the "
+                             "evidence sets the ridge per parameter group)")
+        return self
 
 
 class AdamParams(Section):
@@ -61,7 +74,7 @@ class ReferenceGPParams(Section):
 class TrainParams(Section):
     hidden: int = Field(default=10, ge=1, le=200)  # M, sigmoid hidden neurons
     init_scale: float = Field(default=0.5, gt=0, le=10)  # std of the initial weights
-    goal_weight: float = Field(default=1.0, gt=0, le=1000)  # loss weight of Q vs DMP weights
+    goal_weight: float = Field(default=100.0, gt=0, le=1000)  # loss weight of Q vs DMP weights
     torch_threads: int = Field(default=1, ge=1, le=64)
     split: SplitParams = SplitParams()
     lm: LMParams = LMParams()

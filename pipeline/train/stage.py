@@ -37,11 +37,6 @@ from pipeline.planner.runtime import (
     rest_errors,
     rest_posture_from_params,
 )
-from pipeline.planner.time_scale import (
-    calibrate_time_scale,
-    interior_positions,
-    training_positions,
-)
 from pipeline.train import networks as nn
 from pipeline.train import split
 from pipeline.train.errors import TrainInputError
@@ -49,6 +44,11 @@ from pipeline.train.params import SECTIONS
 from pipeline.train.recording import record
 from pipeline.train.reference import gp_goal_predictions
 from pipeline.train.scores import adaptation_report, trajectory_errors
+from pipeline.train.time_scale import (
+    calibrate_time_scale,
+    interior_positions,
+    training_positions,
+)
 
 STAGE = "train"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
@@ -259,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
         p.lm.weight_decay,
         combine=p.lm.combine,
         sample_block=p.lm.sample_block,
+        regularisation=p.lm.regularisation,
+        bayes_tolerance=p.lm.bayes_tolerance,
     )
     log.info(
         "LM: %.2f s, mean val MSE %.3g (%d restarts, %s)",
@@ -281,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         p.init_scale,
         p.lm.weight_decay,
         sample_block=p.lm.sample_block,
+        regularisation=p.lm.regularisation,
+        bayes_tolerance=p.lm.bayes_tolerance,
     )
     adam = nn.train_adam(
         problems[0],
@@ -317,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     ts = params.planner.time_scale
     if ts.enabled:
         # Calibrated on the training positions and positions inside their hull × the GCA-sim
-        # arms, never the evaluation positions the scoreboard uses (pipeline.planner.time_scale).
+        # arms, never the evaluation positions the scoreboard uses (pipeline.train.time_scale).
         calibration = training_positions(episodes, split_df, OBJECT_COLUMNS)
         calibration = pd.concat([calibration, interior_positions(
             calibration, OBJECT_COLUMNS, ts.interior_per_task, params.seed)], ignore_index=True)
@@ -459,6 +463,12 @@ def build_report(
             "iterations": int(lm.iterations[k]),
             "stop": lm.stop_reason[k],
         }
+        if lm.gamma is not None:  # regularisation: bayesian (absent otherwise: report unchanged)
+            per_net[f"{subtask}/{joint}"]["bayesian"] = {
+                "effective_parameters": float(lm.gamma[k]), "parameters": float(lm.n_params[k]),
+                "beta": float(lm.beta[k]),
+                **{f"alpha_{g}": float(a) for g, a in zip(nn.BAYES_GROUPS, lm.alpha[k],
+                                                          strict=True)}}
     goal_all = goal_err["error"].to_numpy()
     goal_stats = {}
     for col in ("error", "error_vs_position_mean", "repetition_floor", "noise_floor"):
@@ -513,6 +523,13 @@ def build_report(
         summary["lm_val_mse"] < summary["adam_val_mse"] and lm.wall_s < adam.wall_s
     )
     vs_mean = goal_stats["error_vs_position_mean"]["all"]
+    bayes: dict[str, Any] = {}
+    if lm.gamma is not None:  # regularisation: bayesian (absent otherwise: report unchanged)
+        subtask_of = np.array([key[0] for key in keys])
+        bayes = {"regularisation": p.lm.regularisation,
+                 "effective_parameters_mean_per_subtask": {
+                     s: float(lm.gamma[torch.as_tensor(subtask_of == s)].mean())
+                     for s in dict.fromkeys(subtask_of.tolist())}}
 
     def at_most(value: float, target: float, strict: bool = False) -> dict[str, Any]:
         return {
@@ -556,6 +573,7 @@ def build_report(
                 "restarts": p.lm.restarts,
                 "combine": p.lm.combine,
                 "iterations": len(lm.history),
+                **bayes,
             },
             "lm_single_restart": {
                 "val_mse": summary["lm_single_val_mse"],
