@@ -33,9 +33,9 @@ def _stats(x: np.ndarray) -> dict[str, float]:
             "max": float(x.max())}
 
 
-def chained_plans(runtime, params, inputs) -> list[tuple[np.ndarray, ...]]:
+def chained_plans(runtime, params, inputs) -> list[tuple[tuple[np.ndarray, ...], Any]]:
     """Every evaluation position x GCA arm of every task, chained through its subtasks by the
-    runtime: per subtask, (requests (5 arrays), q, qd, n_valid, status)."""
+    runtime: per subtask, (requests (5 arrays), the runtime's `PlanOutputs`)."""
     from pipeline.core.tasks import TASKS
     from pipeline.export import stage
     from pipeline.planner.runtime import rest_posture_from_params
@@ -55,10 +55,11 @@ def chained_plans(runtime, params, inputs) -> list[tuple[np.ndarray, ...]]:
         for s in ids:
             index = np.full(len(context), s, dtype=np.int64)
             req = (index, context, arm, q0, np.zeros_like(q0))
-            q, qd, n_valid, status = runtime.plan_batch(*req)
-            out.append((req, q, qd, n_valid, status))
+            plan = runtime.plan_batch(*req)
+            out.append((req, plan))
             rows = np.arange(len(context))
-            q0 = np.where((status == 0)[:, None], q[rows, np.maximum(n_valid - 1, 0)], q0)
+            q0 = np.where((plan.status == 0)[:, None],
+                          plan.q[rows, np.maximum(plan.n_valid - 1, 0)], q0)
     return out
 
 
@@ -84,7 +85,8 @@ def run() -> dict[str, Any]:
     vsteps: dict[int, list[np.ndarray]] = {m: [] for m in SWAP_TICKS}
     with NativePlanner(ROOT / "data/planner") as runtime:
         accepted_plans = 0
-        for req, q, qd, n_valid, status in chained_plans(runtime, params, inputs):
+        for req, plan in chained_plans(runtime, params, inputs):
+            q, qd, n_valid, status = plan.q, plan.qd, plan.n_valid, plan.status
             for r in np.flatnonzero(status == 0):
                 accepted_plans += 1
                 if accepted_plans % PLAN_STRIDE:
@@ -96,7 +98,8 @@ def run() -> dict[str, Any]:
                 m = len(ticks)
                 rq = (np.full(m, req[0][r]), np.repeat(req[1][r][None], m, 0),
                       np.repeat(req[2][r][None], m, 0), q[r, ticks], qd[r, ticks])
-                nq, nqd, _, st = runtime.plan_batch(*rq)
+                replan = runtime.plan_batch(*rq)
+                nq, nqd, st = replan.q, replan.qd, replan.status
                 n_replans += m
                 ok = st == 0
                 n_accepted += int(ok.sum())

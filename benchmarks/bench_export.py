@@ -102,7 +102,8 @@ def run() -> dict:
     _build()
     frozen = artifact.load_planner(artifact_dir)
     req = _example(frozen)
-    _, _, n_valid, status = frozen(*req)
+    plan = frozen(*req)
+    n_valid, status = plan.n_valid, plan.status
     blocks = [_cpp_bench(artifact_dir, 2000) for _ in range(BLOCKS)]
     quiet = min(blocks, key=lambda b: b["median"])
     tails = _cpp_bench(artifact_dir, CPP_CALLS)

@@ -71,7 +71,8 @@ def _replan_states(safe: torch.nn.Module, requests: tuple[torch.Tensor, ...],
     """`N_REPLANS` accepted plans of `requests` and the replan requests from a random moving
     state of each (k with room for the longest swap after it)."""
     with torch.no_grad():
-        q, qd, n_valid, status = safe(*requests)
+        plan = safe(*requests)
+    q, qd, n_valid, status = plan.q, plan.qd, plan.n_valid, plan.status
     accepted = torch.nonzero((status == 0) & (n_valid > 2 * max(SWAP_TICKS)))[:, 0].numpy()
     rows = torch.as_tensor(rng.choice(accepted, size=min(N_REPLANS, len(accepted)),
                                       replace=False))
@@ -87,7 +88,8 @@ def _score(safe: torch.nn.Module, replans: tuple[torch.Tensor, ...], old: dict
     from pipeline.planner.envelope import decode_status
 
     with torch.no_grad():
-        _, qd_new, _, status = safe(*replans)
+        plan = safe(*replans)
+    qd_new, status = plan.qd, plan.status
     refused: dict[str, int] = {}
     for code in status[status != 0].tolist():
         for reason in decode_status(code).reasons:

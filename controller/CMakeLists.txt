@@ -36,15 +36,18 @@ endif()
 
 set(EXO_SOURCES src/sha256.cpp src/description.cpp src/rollout.cpp src/kinematics.cpp src/adaptation.cpp
     src/dynamics.cpp src/planner.cpp src/c_api.cpp)
-add_library(exo_planner STATIC ${EXO_SOURCES})
-add_library(exo_planner_shared SHARED ${EXO_SOURCES})
+# The sources compile once (position-independent) and both libraries are linked from them.
+add_library(exo_planner_objects OBJECT ${EXO_SOURCES})
+target_include_directories(exo_planner_objects PUBLIC include PRIVATE src)
+target_link_libraries(exo_planner_objects PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(exo_planner_objects PRIVATE ${EXO_FLAGS})
+add_library(exo_planner STATIC $<TARGET_OBJECTS:exo_planner_objects>)
+add_library(exo_planner_shared SHARED $<TARGET_OBJECTS:exo_planner_objects>)
 set_target_properties(exo_planner_shared PROPERTIES OUTPUT_NAME exo_planner)
 # Every symbol resolved at link time: a missing source is a build error, not a dlopen error.
 target_link_options(exo_planner_shared PRIVATE -Wl,--no-undefined)
 foreach(lib exo_planner exo_planner_shared)
-  target_include_directories(${lib} PUBLIC include PRIVATE src)
-  target_link_libraries(${lib} PRIVATE nlohmann_json::nlohmann_json)
-  target_compile_options(${lib} PRIVATE ${EXO_FLAGS})
+  target_include_directories(${lib} PUBLIC include)
 endforeach()
 
 add_executable(exo_plan src/exo_plan.cpp)

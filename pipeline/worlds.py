@@ -24,6 +24,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from pipeline.core.errors import ComputationError, InputError, ParamsError
+from pipeline.core.params import matching_name, unique_names
 
 SAFE_NAME = re.compile(r"^[a-z0-9][a-z0-9-]{0,47}$")
 PREFIX = "world-"
@@ -42,9 +43,7 @@ class World(BaseModel):
     @field_validator("name")
     @classmethod
     def _safe(cls, v: str) -> str:
-        if not SAFE_NAME.match(v):
-            raise ValueError(f"world name {v!r} must match {SAFE_NAME.pattern}")
-        return v
+        return matching_name(v, SAFE_NAME, "world name")
 
 
 class WorldsFile(BaseModel):
@@ -55,11 +54,7 @@ class WorldsFile(BaseModel):
     @field_validator("worlds")
     @classmethod
     def _unique(cls, v: list[World]) -> list[World]:
-        names = [w.name for w in v]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"duplicate world names {dup}")
-        return v
+        return unique_names(v, "world")
 
 
 def load_worlds(path: Path | str) -> list[World]:

@@ -16,7 +16,8 @@ def test_replans_start_at_accepted_states_and_are_scored_by_the_envelope():
     safe = safe_planner()
     requests = good_inputs(22)
     with torch.no_grad():
-        q, qd, _, status = safe(*requests)
+        ref = safe(*requests)
+    q, qd, status = ref.q, ref.qd, ref.status
     assert bool((status == 0).all())
     replans, old = bench_replan._replan_states(safe, requests, np.random.default_rng(0))
     rows = torch.arange(len(old["k"]))
@@ -34,7 +35,7 @@ def test_replans_start_at_accepted_states_and_are_scored_by_the_envelope():
     bad[4][::2] = 50.0
     scored, ok, steps = bench_replan._score(safe, tuple(bad), old)
     with torch.no_grad():
-        status = safe(*bad)[3]
+        status = safe(*bad).status
     assert scored["refused"] == int((status != 0).sum()) == len(rows[::2])
     expected: dict[str, int] = {}
     for code in status[status != 0].tolist():
@@ -43,7 +44,7 @@ def test_replans_start_at_accepted_states_and_are_scored_by_the_envelope():
     assert scored["refused_by_reason"] == expected and "velocity_over_limit" in expected
     assert torch.equal(ok, status == 0)
     with torch.no_grad():
-        qd_new = safe(*bad)[1]
+        qd_new = safe(*bad).qd
     m = bench_replan.SWAP_TICKS[0]
     gap = (qd_new[:, m] - old["qd"][rows, old["k"] + m]).abs().amax(-1)
     torch.testing.assert_close(steps[:, 0], gap, rtol=0, atol=0, equal_nan=True)

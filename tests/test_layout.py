@@ -183,3 +183,55 @@ def test_no_test_module_imports_another_test_module() -> None:
                 leaf = node.module.split(".")[-1]
                 assert not leaf.startswith("test_") and leaf != "conftest", (
                     f"{path.relative_to(ROOT)} imports {node.module}")
+
+
+def contract_modules(graph: dict[str, set[str]]) -> set[str]:
+    """The planner contract that leaves the project: what a consumer's loader imports."""
+    return {m for m in closure("pipeline.planner.artifact", graph) if floor(m) == "planner"}
+
+
+def floor_placement_violations(graph: dict[str, set[str]]) -> list[str]:
+    """Floor modules (core/, planner/) that only one stage, or none, uses.
+
+    A module in a floor is imported directly by two stages or more, or only by other floor
+    modules (a building block of them), or belongs to the planner contract. A module that one
+    stage alone imports belongs in that stage's package: the DVC deps are whole folders, so an
+    edit to it in a floor would rerun stages that never call it.
+    """
+    stages_of: dict[str, set[str]] = {}
+    floor_users: dict[str, set[str]] = {}
+    for module, imports in graph.items():
+        own = floor(module)
+        for imp in imports:
+            if floor(imp) not in FLOORS or imp == module:
+                continue
+            if own in FLOORS:
+                floor_users.setdefault(imp, set()).add(module)
+            elif own is not None:
+                stages_of.setdefault(imp, set()).add(own)
+    contract = contract_modules(graph)
+    bad = []
+    for module in sorted(graph):
+        if floor(module) not in FLOORS or module.split(".")[-1] in ("errors", "params") \
+                or module in ("pipeline.core", "pipeline.planner") or module in contract:
+            continue
+        stages = stages_of.get(module, set())
+        if len(stages) == 1:
+            bad.append(f"{module} is used by one stage only ({next(iter(stages))}): move it there")
+        elif not stages and not floor_users.get(module):
+            bad.append(f"{module} is used by no stage")
+    return bad
+
+
+def test_floor_modules_serve_two_stages_or_the_planner_contract() -> None:
+    assert floor_placement_violations(import_graph()) == []
+
+
+def test_the_placement_rule_catches_a_one_stage_module() -> None:
+    graph = {m: set(i) for m, i in import_graph().items()}
+    graph["pipeline.core.fit_only"] = set()
+    graph["pipeline.fit.stage"] = graph["pipeline.fit.stage"] | {"pipeline.core.fit_only"}
+    graph["pipeline.core.unused"] = set()
+    assert floor_placement_violations(graph) == [
+        "pipeline.core.fit_only is used by one stage only (fit): move it there",
+        "pipeline.core.unused is used by no stage"]

@@ -2,7 +2,7 @@
 
 One `dvc repro` builds simulate → … → export; the tests then check what its users rely on:
 every stage's outputs, metrics and Rerun recording; a second `dvc repro` does nothing; a forced
-re-run reproduces the data hashes; `dvc exp run -S` gives a second run that `dvc exp show
+re-run of a stage reproduces its data hashes; `dvc exp run -S` gives a second run that `dvc exp show
 --json` compares with the first; the artifact is declared for `dvc artifacts get`. The world
 sweep (`python -m pipeline worlds`) queues its experiments from the same committed run.
 """
@@ -80,17 +80,20 @@ def test_every_declared_plot_renders_without_errors(repo) -> None:
             assert rendered["type"] == "vega" and rendered["content"]["data"]["values"], name
 
 
-def test_second_repro_is_a_no_op_and_forced_runs_reproduce_hashes(repo) -> None:
+def test_second_repro_is_a_no_op_and_a_forced_run_reproduces_the_hashes(repo) -> None:
     status = run(["dvc", "status", "--json"], repo).stdout
     assert json.loads(status) == {}, status
     again = run(["dvc", "repro"], repo).stdout
     for stage in STAGES:
         assert f"Running stage '{stage}'" not in again, again
-    before = {s: _lock_outs(repo, s) for s in ("simulate", "ingest", "fit", "train")}
-    run(["dvc", "repro", "--force", "--single-item", "simulate"], repo, timeout=1800)
-    assert _lock_outs(repo, "simulate")["data/sim"] == before["simulate"]["data/sim"]
-    run(["dvc", "repro", "--force", "--single-item", "train"], repo, timeout=1800)
-    assert _lock_outs(repo, "train")["data/models"] == before["train"]["data/models"]
+    # A forced re-run through DVC gives the locked hashes again. One stage stands for all (fit:
+    # parallel trials, pooled over workers); simulate and train, the costly ones, are re-run
+    # for the same property byte for byte by tests/simulate/test_stage.py:
+    # test_same_seed_same_bytes and tests/train/test_stage.py:
+    # test_retraining_reproduces_the_weights_bit_for_bit.
+    before = _lock_outs(repo, "fit")
+    run(["dvc", "repro", "--force", "--single-item", "fit"], repo, timeout=1800)
+    assert _lock_outs(repo, "fit") == before
 
 
 def _exp_runs(shown) -> list[dict]:
@@ -125,7 +128,7 @@ def test_worlds_run_as_experiments_that_exp_show_and_metrics_diff_compare(repo) 
         {"name": "other", "description": "wider networks", "set": {"train.hidden": hidden + 2}},
     ]}
     (repo / "two-worlds.yaml").write_text(yaml.safe_dump(worlds, sort_keys=False))
-    run(["git", "add", "-A"], repo)  # with the forced re-runs' lock entries above
+    run(["git", "add", "-A"], repo)  # with the forced re-run's lock entry above
     run(["git", "commit", "-qm", "two worlds"], repo)
     proc = run([sys.executable, "-m", "pipeline", "worlds", "--worlds", "two-worlds.yaml",
                 "--jobs", "1"], repo, check=False, timeout=3000)

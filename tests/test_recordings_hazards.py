@@ -20,10 +20,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from pipeline.core.simfolder import foreign_files
 from pipeline.ingest import check
 from pipeline.ingest import stage as ingest
 from pipeline.ingest.errors import ManifestError
+from pipeline.ingest.simfolder import foreign_files
 from tests.helpers import rig
 from tests.helpers.recordings import sha256_tree, write_manifest, write_scene
 from tests.helpers.repo import ROOT, VENV_BIN, copy_repo, tool_env

@@ -32,8 +32,8 @@ from rerun.chunk import RrdReader
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from pipeline import viewcheck  # noqa: E402
 from pipeline.cli import STAGES  # noqa: E402  (the repository, run as a script)
-from pipeline.core import viewcheck  # noqa: E402
 
 HOST = "127.0.0.1"
 # The gRPC-web call by which the viewer reads the served recording.

@@ -5,7 +5,8 @@ paper's tasks, subtasks and their targets), dmp (canonical system, kernels, crit
 rollout), dynamics (inverse dynamics of arm + exoskeleton: Pinocchio and torch),
 urdf (the chain as URDF, shipped in ``robots/``), params (loading and the shared
 sections), schema (table contracts), errors (the one base class), logs, viz (Rerun helpers),
-compute (the engine of the per-trial work: local joblib or a Dask cluster).
+compute (the engine of the per-trial work: local joblib or a Dask cluster), recording_formats
+(the NESM log formats: names, files, how each is read and written).
 """
 
 __all__ = [
@@ -16,6 +17,7 @@ __all__ = [
     "kinematics",
     "logs",
     "params",
+    "recording_formats",
     "schema",
     "tasks",
     "urdf",

@@ -12,13 +12,14 @@ greater than 0``. The sections several stages share (``subject``, ``limits``, ``
 from __future__ import annotations
 
 import posixpath
+import re
 from collections.abc import Mapping
 from pathlib import Path, PurePosixPath
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pipeline.core.errors import ParamsError
 from pipeline.core.kinematics import JOINTS
@@ -73,11 +74,35 @@ class Limits(Section):
     velocity_deg_s: JointSpeeds
 
 
+class RosTopics(Section):
+    """Topic names of a session's logs: the NESM bag or MCAP and the wrist IMUs' MCAP.
+
+    One schema for both sides of the rig: ``sim.topics`` (what the simulated rig writes) and
+    ``ingest.topics`` (what ingest reads). They are two keys because a lab's rig and its
+    ingest configuration are two things that can disagree (a renamed topic is quarantined
+    with its name, tests/test_recordings_hazards.py); in the default world they are equal.
+    """
+
+    joint_states: str
+    events: str
+    # `{object}` is replaced by each object name of the trial's task.
+    object_pose: str
+    imu_forearm: str
+    imu_hand: str
+
+    @field_validator("object_pose")
+    @classmethod
+    def _has_placeholder(cls, value: str) -> str:
+        if "{object}" not in value:
+            raise ValueError("must contain the placeholder '{object}'")
+        return value
+
+
 class RerunParams(Section):
     enabled: bool = True
     sample_trials_per_task: int = Field(default=2, ge=0, le=50)
     application_id: str = "exo-lbd"
-    arm_fps: float = Field(default=25.0, gt=0, le=1000)  # URDF arm poses per second
+    arm_fps: float = Field(default=12.0, gt=0, le=1000)  # URDF arm poses per second
 
 
 class ComputeParams(Section):
@@ -167,6 +192,23 @@ class Paths(Section):
 def _lexical(path: str) -> PurePosixPath:
     """`path` normalised without touching the disk (``a/./b/../c`` -> ``a/c``)."""
     return PurePosixPath(posixpath.normpath(str(path).replace("\\", "/")))
+
+
+def unique_names(items: list[Any], what: str) -> list[Any]:
+    """`items` unchanged if their ``.name`` are unique, else ``ValueError`` naming the
+    duplicates (a validator of a list of named entries: figures, worlds)."""
+    names = [item.name for item in items]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"duplicate {what} names {dup}")
+    return items
+
+
+def matching_name(name: str, pattern: re.Pattern[str], what: str) -> str:
+    """`name` if it matches `pattern`, else ``ValueError`` quoting both."""
+    if not pattern.match(name):
+        raise ValueError(f"{what} {name!r} must match {pattern.pattern}")
+    return name
 
 
 SHARED_SECTIONS: dict[str, type[Section]] = {

@@ -51,7 +51,9 @@ IK-S first sample = the IK of the start point  2.4.1 (γ is imposed, so it may d
   or the path leaves the arm's reach, that is the reported failure reason.
 
 Everything is batched over B positions: joint arrays (B, T, 5) [rad] on the time grid
-`t = linspace(0, D, round(D·rate_hz) + 1)`, like the DMP planner's output.
+`t = linspace(0, D, round(D·rate_hz) + 1)`, like the DMP planner's output. `plan_inverse_jacobian`
+and `plan_swivel` are the two as `pipeline.evaluate.methods` registers them (one subtask's target
+and the shared `BaselineSettings`).
 """
 
 from __future__ import annotations
@@ -61,8 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.core import kinematics as kin
-from pipeline.core.targets import Targets
-from pipeline.evaluate.indices import PlannedSubtask, SubtaskPlanner
+from pipeline.core.targets import SubtaskTarget
 
 # Margin inside the arm's reach annulus [m] below which a wrist point counts as unreachable.
 _REACH_MARGIN_M = 1e-6
@@ -395,37 +396,20 @@ class BaselineSettings:
     physiological_rad: np.ndarray  # (5, 2)
 
 
-METHODS = ("ik_jacobian", "ik_swivel")
+def plan_inverse_jacobian(q_start: np.ndarray, target: SubtaskTarget, upper_arm: np.ndarray,
+                          forearm: np.ndarray, duration: float, settings: BaselineSettings
+                          ) -> BaselineResult:
+    """`ik_inverse_jacobian` on one subtask's target with the settings of `settings` (the
+    `pipeline.evaluate.methods.BaselinePlan` signature every registered baseline has)."""
+    return ik_inverse_jacobian(q_start, target.wrist, target.direction, upper_arm, forearm,
+                               duration, settings.rate_hz, settings.gain_position,
+                               settings.gain_orientation, settings.max_condition, target.axis)
 
 
-def subtask_planner(
-    method: str,
-    targets: Targets,
-    durations: dict[str, float],
-    settings: BaselineSettings,
-) -> SubtaskPlanner:
-    """A `indices.SubtaskPlanner` for one baseline: (subtask id, q_start (B, 5)) → planned.
-
-    `targets` is the task's `core.targets.Targets` (the same object the DMP planner and the
-    scoring get): each subtask's wrist point, hand axis and direction, and the arm lengths;
-    `durations` gives each subtask's D of eq. 19 [s].
-    """
-    if method not in METHODS:
-        raise ValueError(f"unknown baseline {method!r} (known: {', '.join(METHODS)})")
-    upper_arm, forearm = targets.upper_arm, targets.forearm
-
-    def plan(subtask_id: str, q_start: np.ndarray) -> PlannedSubtask:
-        tg = targets[subtask_id]
-        if method == "ik_jacobian":
-            res = ik_inverse_jacobian(
-                q_start, tg.wrist, tg.direction, upper_arm, forearm,
-                durations[subtask_id], settings.rate_hz, settings.gain_position,
-                settings.gain_orientation, settings.max_condition, tg.axis)
-        else:
-            res = ik_swivel(q_start, tg.wrist, tg.direction, upper_arm, forearm,
-                            durations[subtask_id], settings.rate_hz, settings.swivel,
-                            settings.physiological_rad, tg.axis)
-        return PlannedSubtask(q=res.q, n_valid=res.n_valid, failure=res.failure,
-                              dt=float(res.t[1] - res.t[0]))
-
-    return plan
+def plan_swivel(q_start: np.ndarray, target: SubtaskTarget, upper_arm: np.ndarray,
+                forearm: np.ndarray, duration: float, settings: BaselineSettings
+                ) -> BaselineResult:
+    """`ik_swivel` on one subtask's target with the settings of `settings` (the
+    `pipeline.evaluate.methods.BaselinePlan` signature)."""
+    return ik_swivel(q_start, target.wrist, target.direction, upper_arm, forearm, duration,
+                     settings.rate_hz, settings.swivel, settings.physiological_rad, target.axis)

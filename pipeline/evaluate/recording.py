@@ -6,7 +6,8 @@ method (the LbD DMP planner and the two IK baselines), each with the NESM URDF o
 driven by that method's joint trajectory (`viz.Arm`), its wrist path, the task's objects and the
 subtasks' wrist targets; the view's name says the method's outcome. Below each, that method's joint
 angles [deg] (joints in their fixed colours), and the case's log: each method's outcome at the
-time its chain of subtasks ends.
+time its chain of subtasks ends. The methods, their order and their styles are those of the
+`pipeline.evaluate.methods` table.
 """
 
 from __future__ import annotations
@@ -22,11 +23,22 @@ import rerun.blueprint as rrb
 from pipeline.core import kinematics as kin
 from pipeline.core import viz
 from pipeline.core.tasks import TASKS
+from pipeline.evaluate import methods
 
 STAGE = "evaluate"
-METHODS = ("dmp", "ik_jacobian", "ik_swivel")
-STYLE = {"dmp": "method_dmp", "ik_jacobian": "ik_jacobian", "ik_swivel": "ik_swivel"}
 SERIES_HZ = 25.0
+
+
+def method_styles() -> dict[str, viz.Style]:
+    """Every method of the `methods` table (in its order) with the `viz.STYLES` style it is
+    drawn in: the recording's views, one per method, in this order."""
+    out = {}
+    for m in methods.all_methods():
+        if m.style not in viz.STYLES:
+            raise KeyError(f"evaluation method {m.name!r}: style {m.style!r} is not one of "
+                           f"pipeline.core.viz.STYLES")
+        out[m.name] = viz.STYLES[m.style]
+    return out
 
 
 def case_id(task_id: str, pos: int) -> str:
@@ -40,17 +52,18 @@ def outcome(row: pd.Series) -> str:
 def blueprint(cases: list[tuple[str, int]], outcomes: dict[tuple[str, int, str], str]
               ) -> rrb.Blueprint:
     tabs = []
+    styles = method_styles()
     for task_id, pos in cases:
         case = case_id(task_id, pos)
         base = f"/cases/{case}"
         views = [
-            viz.scene_view(f"{base}/{m}", f"{viz.STYLES[STYLE[m]].name}: "
+            viz.scene_view(f"{base}/{m}", f"{style.name}: "
                            f"{outcomes.get((task_id, pos, m), 'not planned')}",
                            contents=["$origin/**", f"{base}/scene/**"])
-            for m in METHODS
+            for m, style in styles.items()
         ]
         plots = [viz.series_view(f"{base}/{m}/joints", f"{m}: joint angles [deg]")
-                 for m in METHODS]
+                 for m in styles]
         tabs.append(rrb.Vertical(
             rrb.Horizontal(*views),
             rrb.Horizontal(*plots),
@@ -67,10 +80,11 @@ def record(ctx: Any, kept: dict, ca_trial: pd.DataFrame, task_objects: Any) -> N
     """The CA sample cases `evaluate_ca` kept: per case and method the arm executing the
     trajectory, objects and targets, the joint angles and the outcome."""
     params = ctx.params
+    styles = method_styles()
     cases = [(t, int(p)) for t in TASKS if (t, "positions") in kept for p in kept[(t, "positions")]]
     outcomes = {}
     for task_id, pos in cases:
-        for method in METHODS:
+        for method in styles:
             rows = ca_trial[(ca_trial["task"] == task_id) & (ca_trial["method"] == method)
                             & (ca_trial["position_index"] == pos)]
             if len(rows):
@@ -100,8 +114,7 @@ def record(ctx: Any, kept: dict, ca_trial: pd.DataFrame, task_objects: Any) -> N
                     [task_targets[s.id].wrist[pos] for s in subs],
                     labels=[f"target {s.id}" for s in subs], radii=0.008,
                     colors=[viz.TARGET_COLOUR]), static=True)
-                for method in METHODS:
-                    style = viz.STYLES[STYLE[method]]
+                for method, style in styles.items():
                     pieces, t0, rate = [], 0.0, None
                     for sub in subs:
                         p = kept[(task_id, method)][sub.id]

@@ -1,8 +1,9 @@
 """Summary metrics, figures (matplotlib, Agg) and the markdown report of `evaluate`.
 
 Every number written here comes from the tables the stage passes in; the paper's own numbers
-(`PAPER_*`) stand beside ours, never instead of them. Functions take output paths as
-arguments and hold none themselves.
+(`PAPER_*`, and per method `methods.Method.paper_*`) stand beside ours, never instead of them.
+Methods are named, coloured and ordered as `pipeline.evaluate.methods` says. Functions take
+output paths as arguments and hold none themselves.
 """
 
 from __future__ import annotations
@@ -19,12 +20,10 @@ import pandas as pd
 
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.tasks import TASKS
+from pipeline.evaluate import methods
 from pipeline.evaluate.indices import ALTERNATIVES, PRIMARY
 from pipeline.planner.executability import CONDITIONS
 
-METHOD_LABELS = {"dmp": "DMP (LbD)", "ik_jacobian": "IK inverse Jacobian",
-                 "ik_swivel": "IK swivel angle"}
-METHOD_COLOURS = {"dmp": "#2ca05a", "ik_jacobian": "#d73c32", "ik_swivel": "#3270dc"}
 SCORED = ("1-1", "2-1", "2-2", "3-1", "3-2")
 
 # Paper, section 3 and Table 2 (GCA-sim column): (mean, SD).
@@ -42,8 +41,8 @@ PAPER_TABLE2_GCA_SIM = {
     ("shap", "phjl"): (0.6, 0.4),
 }
 PAPER_GCA_SUCCESS = 100.0
-PAPER_CA_SUCCESS = {"dmp": 100.0, "ik_jacobian": 71.4, "ik_swivel": 84.7}  # over all tasks
-PAPER_CYCLE_MS = {"dmp": 0.4, "ik_jacobian": 7.2, "ik_swivel": 0.1}
+# The paper's per-method numbers (CA success over all tasks, cycle time) are in the methods table
+# (`pipeline.evaluate.methods`), beside each method's label and colour.
 # A baseline whose success differs from the paper's by more than this gets a measured cause.
 PAPER_GAP_POINTS = 20.0
 # Which subtasks a task's position error refers to (Table 2 rows).
@@ -52,6 +51,8 @@ TASK_POSITION_SUBTASKS = {"drink": ("1-1",), "pour": ("2-1",), "shap": ("3-1", "
 SECONDARY = ("upright_err_rad", "palm_down_err_rad", "forearm_axis_err_rad", "pour_err_xz_mm",
              "pour_tilt_rad", "target_err_rad")
 TORQUE_JOINTS = JOINTS
+# The key of the DMP planner's GCA-sim entry in `feasibility_summary` (beside the CA methods').
+GCA_FEASIBLE_KEY = f"{methods.DMP}_gca"
 
 
 def _r(x, nd: int = 4) -> float | None:
@@ -170,6 +171,8 @@ def summarise(ca_sub: pd.DataFrame, ca_trial: pd.DataFrame, gca_sub: pd.DataFram
               gca_trial: pd.DataFrame, cycles: dict[str, dict[str, float]],
               stats: pd.DataFrame) -> dict:
     """The metrics of `reports/evaluation.json` (nested by analysis / task / method)."""
+    for name in sorted({*ca_trial["method"], *cycles}):
+        methods.get(name)  # an unknown method is an error here, not an unlabelled row later
     out: dict = {"ca": {}, "gca": {}}
     for task_id in TASKS:
         out["ca"][task_id] = {}
@@ -204,10 +207,10 @@ def summarise(ca_sub: pd.DataFrame, ca_trial: pd.DataFrame, gca_sub: pd.DataFram
     out["cycle_time_ms"] = mean_ms
     out["cycle_time_ms_per_subtask"] = {m: {s: _r(1e3 * t, 5) for s, t in v.items()}
                                         for m, v in cycles.items()}
-    if mean_ms.get("dmp") and mean_ms.get("ik_jacobian"):
-        out["cycle_ratio_ik_jacobian_over_dmp"] = _r(mean_ms["ik_jacobian"] / mean_ms["dmp"], 2)
-    if mean_ms.get("dmp") and mean_ms.get("ik_swivel"):
-        out["cycle_ratio_ik_swivel_over_dmp"] = _r(mean_ms["ik_swivel"] / mean_ms["dmp"], 3)
+    for base in methods.baselines():
+        if mean_ms.get(methods.DMP) and mean_ms.get(base.name):
+            out[methods.cycle_ratio_key(base.name)] = _r(
+                mean_ms[base.name] / mean_ms[methods.DMP], base.cycle_ratio_digits)
     out["n_comparisons"] = len(stats)
     out["n_significant"] = int(stats["significant"].sum()) if len(stats) else 0
     return out
@@ -221,8 +224,8 @@ def adaptation_summary(ca_sub: pd.DataFrame, ca_trial: pd.DataFrame, gca_sub: pd
     for name, sub, trials in (("ca", ca_sub, ca_trial), ("gca", gca_sub, gca_trial)):
         if not len(trials):
             continue
-        t_dmp = trials[trials["method"] == "dmp"]
-        s_dmp = sub[sub["method"] == "dmp"] if len(sub) else sub
+        t_dmp = trials[trials["method"] == methods.DMP]
+        s_dmp = sub[sub["method"] == methods.DMP] if len(sub) else sub
         for loops, group in t_dmp.groupby("loops"):
             entry = {"success_rate": _pct(group["success"]),
                      "n": len(group),
@@ -296,7 +299,7 @@ def feasibility_summary(feas: pd.DataFrame, ca_trial: pd.DataFrame,
             if sel:
                 s = np.concatenate([x for x, _ in sel])
                 o = np.concatenate([y for _, y in sel])
-                out["success_where_feasible"].setdefault("dmp_gca", {})[task_id] = {
+                out["success_where_feasible"].setdefault(GCA_FEASIBLE_KEY, {})[task_id] = {
                     "n_feasible": int(o.sum()), "n_infeasible": int((~o).sum()),
                     "success_rate_where_feasible": _pct(s[o]),
                     "success_rate_where_infeasible": _pct(s[~o])}
@@ -310,7 +313,7 @@ def paper_gaps(summary: dict, ca_trial: pd.DataFrame, feas: pd.DataFrame) -> dic
     out = {}
     tf = _task_feasible(feas, "ca")
     for method, ours in summary["ca_success_rate"].items():
-        paper = PAPER_CA_SUCCESS.get(method)
+        paper = methods.get(method).paper_ca_success_pct
         if ours is None or paper is None:
             continue
         entry: dict = {"ours": ours, "paper": paper, "difference_points": _r(ours - paper, 2)}
@@ -378,29 +381,47 @@ def positions_table(sub: pd.DataFrame, trials: pd.DataFrame) -> pd.DataFrame:
 # --- figures -------------------------------------------------------------------------------
 
 
-def _bars(ax, table: pd.DataFrame, metric: str, methods: list[str]) -> None:
+def _label(method: str) -> str:
+    """The report's name of `method` (`methods` table; an unknown name raises)."""
+    return methods.get(method).label
+
+
+def _paper_success(method: methods.Method) -> str:
+    """The paper's CA success of `method` as the success figure's legend gives it."""
+    if method.paper_ca_success_pct is None:
+        return "not in the paper"
+    return f"paper, all tasks: {method.paper_ca_success_pct:.1f} %"
+
+
+def _present(table: pd.DataFrame) -> list[str]:
+    """The methods of `table` in table order (`methods`): the order of every figure's bars."""
+    have = set(table["method"])
+    return [m for m in methods.names() if m in have]
+
+
+def _bars(ax, table: pd.DataFrame, metric: str, present: list[str]) -> None:
     subs = [s for s in SCORED if s in set(table["subtask"])]
-    width = 0.8 / max(len(methods), 1)
-    for k, method in enumerate(methods):
+    width = 0.8 / max(len(present), 1)
+    for k, method in enumerate(present):
         rows = table[table["method"] == method]
         means = [rows[rows["subtask"] == s][metric].mean() for s in subs]
         sds = [rows[rows["subtask"] == s][metric].std(ddof=1) for s in subs]
-        x = np.arange(len(subs)) + (k - (len(methods) - 1) / 2) * width
-        ax.bar(x, means, width, yerr=sds, capsize=3, color=METHOD_COLOURS[method],
-               label=METHOD_LABELS[method])
+        x = np.arange(len(subs)) + (k - (len(present) - 1) / 2) * width
+        m = methods.get(method)
+        ax.bar(x, means, width, yerr=sds, capsize=3, color=m.colour, label=m.label)
     ax.set_xticks(np.arange(len(subs)), subs)
 
 
 def figure_ca_indices(ca_sub: pd.DataFrame, path: Path) -> Path:
     """Analogue of the paper's Figure 11: mean ± SD of the indices per subtask and method."""
-    methods = [m for m in METHOD_LABELS if m in set(ca_sub["method"])]
+    present = _present(ca_sub)
     scored = ca_sub[ca_sub["scored"]]
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     specs = (("position_err_mm", "position error [mm]", True),
              ("orientation_err_rad", "orientation error [rad]", False),
              ("phjl", "PhJL (max over the motion)", False))
     for ax, (metric, label, log_y) in zip(axes, specs, strict=True):
-        _bars(ax, scored, metric, methods)
+        _bars(ax, scored, metric, present)
         ax.set_ylabel(label)
         if log_y:
             ax.set_yscale("symlog", linthresh=1.0)
@@ -421,13 +442,13 @@ def figure_ca_indices(ca_sub: pd.DataFrame, path: Path) -> Path:
 def figure_success(ca_trial: pd.DataFrame, gca_trial: pd.DataFrame, path: Path) -> Path:
     """Success rates (eq. 36, solid) and executable rates (hatched) per task and method, CA and
     GCA-sim, the paper's overall CA success in the legend."""
-    methods = [m for m in METHOD_LABELS if m in set(ca_trial["method"])]
+    present = [methods.get(m) for m in _present(ca_trial)]
     tasks = [t for t in TASKS if t in set(ca_trial["task"])]
     fig, ax = plt.subplots(figsize=(9, 5.0))
-    n_groups = len(methods) + (1 if len(gca_trial) else 0)
+    n_groups = len(present) + (1 if len(gca_trial) else 0)
     width = 0.8 / n_groups
-    groups = [(f"CA {METHOD_LABELS[m]} (paper, all tasks: {PAPER_CA_SUCCESS[m]:.1f} %)",
-               ca_trial[ca_trial["method"] == m], METHOD_COLOURS[m]) for m in methods]
+    groups = [(f"CA {m.label} ({_paper_success(m)})", ca_trial[ca_trial["method"] == m.name],
+               m.colour) for m in present]
     if len(gca_trial):
         groups.append(("GCA-sim DMP, 25 arm sizes (paper: 100 %)", gca_trial, "#8fd19e"))
     for k, (label, rows, colour) in enumerate(groups):
@@ -458,14 +479,14 @@ REASON_COLOURS = {"success": "#cfd8cf", "position": "#e6550d", "orientation": "#
 
 def figure_workspace(ca_trial: pd.DataFrame, path: Path) -> Path:
     """Table-plane maps: where each method fails and why (first failed condition)."""
-    methods = [m for m in METHOD_LABELS if m in set(ca_trial["method"])]
+    present = _present(ca_trial)
     tasks = [t for t in TASKS if t in set(ca_trial["task"])]
-    fig, axes = plt.subplots(len(tasks), len(methods), figsize=(3.6 * len(methods),
+    fig, axes = plt.subplots(len(tasks), len(present), figsize=(3.6 * len(present),
                                                                   3.2 * len(tasks)),
                              squeeze=False)
     seen: dict[str, object] = {}
     for i, task_id in enumerate(tasks):
-        for j, method in enumerate(methods):
+        for j, method in enumerate(present):
             ax = axes[i, j]
             rows = ca_trial[(ca_trial["task"] == task_id) & (ca_trial["method"] == method)]
             for reason, grp in rows.groupby("primary_reason"):
@@ -475,7 +496,7 @@ def figure_workspace(ca_trial: pd.DataFrame, path: Path) -> Path:
             ax.set_aspect("equal")
             ax.invert_xaxis()  # +y (left of the subject) on the left, as seen from above
             if i == 0:
-                ax.set_title(METHOD_LABELS[method], fontsize=9)
+                ax.set_title(_label(method), fontsize=9)
             if j == 0:
                 ax.set_ylabel(f"{task_id}: {TASKS[task_id].objects[0]} x_B [m]")
             if i == len(tasks) - 1:
@@ -565,6 +586,22 @@ def _f(x, fmt: str = ".1f") -> str:
     return "–" if x is None else format(x, fmt)
 
 
+def _cycle_ratio_lines(summary: dict) -> list[str]:
+    """Each `report_cycle_ratio` baseline's cycle time over the DMP's, ours beside the paper's,
+    one line each followed by a blank one."""
+    dmp = methods.get(methods.DMP)
+    lines = []
+    for base in methods.baselines():
+        if not base.report_cycle_ratio:
+            continue
+        ratio = summary.get(methods.cycle_ratio_key(base.name))
+        paper = (f"{base.paper_cycle_ms:g} / {dmp.paper_cycle_ms:g} = "
+                 f"{base.paper_cycle_ms / dmp.paper_cycle_ms:g}×"
+                 if base.paper_cycle_ms and dmp.paper_cycle_ms else "not in the paper")
+        lines += [f"Ratio {base.label} / DMP: **{ratio}×** (paper: {paper}).", ""]
+    return lines
+
+
 def _counts(d: dict | None) -> str:
     return ", ".join(f"{k}: {v}" for k, v in (d or {}).items() if v) or "–"
 
@@ -581,21 +618,22 @@ def _headline(summary: dict) -> list[str]:
     rows = []
     for task_id, per in summary["ca"].items():
         for method, e in per.items():
-            rows.append([f"CA {task_id}", METHOD_LABELS[method], _f(e["success_rate"]),
+            rows.append([f"CA {task_id}", _label(method), _f(e["success_rate"]),
                          _f(e.get("executable_rate")), _f(e.get("success_and_executable_rate")),
                          e["n"]])
     for method in summary["ca_success_rate"]:
-        rows.append(["**CA all tasks**", f"**{METHOD_LABELS[method]}**",
+        paper = methods.get(method).paper_ca_success_pct
+        rows.append(["**CA all tasks**", f"**{_label(method)}**",
                      f"**{_f(summary['ca_success_rate'][method])}** "
-                     f"(paper {PAPER_CA_SUCCESS[method]:g})",
+                     + ("(not in the paper)" if paper is None else f"(paper {paper:g})"),
                      f"**{_f(summary['ca_executable_rate'].get(method))}**",
                      f"**{_f(summary['ca_success_and_executable_rate'].get(method))}**", ""])
     for task_id, e in summary["gca"].items():
-        rows.append([f"GCA-sim {task_id}", METHOD_LABELS["dmp"], _f(e["success_rate"]),
+        rows.append([f"GCA-sim {task_id}", _label(methods.DMP), _f(e["success_rate"]),
                      _f(e.get("executable_rate")), _f(e.get("success_and_executable_rate")),
                      e["n"]])
     if "gca_success_rate" in summary:
-        rows.append(["**GCA-sim all tasks**", f"**{METHOD_LABELS['dmp']}**",
+        rows.append(["**GCA-sim all tasks**", f"**{_label(methods.DMP)}**",
                      f"**{_f(summary['gca_success_rate'])}** (paper 100)",
                      f"**{_f(summary.get('gca_executable_rate'))}**",
                      f"**{_f(summary.get('gca_success_and_executable_rate'))}**", ""])
@@ -628,7 +666,7 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
 
     # Readings.
     names = [PRIMARY.name] + [r.name for r in ALTERNATIVES]
-    rows = [[METHOD_LABELS[m]] + [_f(v.get(n)) for n in names]
+    rows = [[_label(m)] + [_f(v.get(n)) for n in names]
             for m, v in summary["ca_success_by_reading"].items()]
     if summary.get("gca_success_by_reading"):
         rows.append(["DMP GCA-sim"] + [_f(summary["gca_success_by_reading"].get(n))
@@ -643,18 +681,19 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
     # Failures.
     out += ["## Why trials fail (eq. 36), CA", "",
             _table(["task", "method", "failed conditions (trials; a trial can fail several)"],
-                   [[t, METHOD_LABELS[m], _counts(e["failed_conditions"])]
+                   [[t, _label(m), _counts(e["failed_conditions"])]
                     for t, per in summary["ca"].items() for m, e in per.items()]), ""]
 
     # Executability.
     rows = []
     for label, entries in ([(f"CA {t}", per) for t, per in summary["ca"].items()]
-                           + [(f"GCA-sim {t}", {"dmp": e}) for t, e in summary["gca"].items()]):
+                           + [(f"GCA-sim {t}", {methods.DMP: e})
+                              for t, e in summary["gca"].items()]):
         for m, e in entries.items():
             if "executable_rate" not in e:
                 continue
             torque = e["torque"]
-            rows.append([label, METHOD_LABELS[m], _f(e["executable_rate"]),
+            rows.append([label, _label(m), _f(e["executable_rate"]),
                          _counts(e["exec_failed_conditions"]),
                          " / ".join(_f(e[f"end_speed_rad_s_{k}"], ".3g")
                                     for k in ("median", "p95", "max")),
@@ -706,7 +745,8 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
         rows = []
         for m, per in feas.get("success_where_feasible", {}).items():
             for t, e in per.items():
-                rows.append([METHOD_LABELS.get(m, "DMP GCA-sim"), t, e["n_feasible"],
+                rows.append(["DMP GCA-sim" if m == GCA_FEASIBLE_KEY else _label(m), t,
+                             e["n_feasible"],
                              _f(e["success_rate_where_feasible"]), e["n_infeasible"],
                              _f(e["success_rate_where_infeasible"])])
         out += ["Success where every scored orientation of the task can be met vs where one "
@@ -740,9 +780,9 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
     if variants:
         rows = []
         for name, e in variants.items():
-            for m in ("ik_jacobian", "ik_swivel"):
+            for m in methods.baseline_names():
                 if m in e:
-                    rows.append([f"`{name}`", METHOD_LABELS[m], _f(e[m]["success_rate"]),
+                    rows.append([f"`{name}`", _label(m), _f(e[m]["success_rate"]),
                                  _f(summary["ca_success_rate"].get(m)),
                                  ", ".join(f"{t} {_f(v)}" for t, v in e[m]["tasks"].items())])
         out += ["## The baselines given other targets (diagnostic, not the scoreboard)", "",
@@ -757,7 +797,7 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
     gaps = summary.get("paper_gaps") or {}
     lines = []
     for m, e in gaps.items():
-        line = (f"- **{METHOD_LABELS[m]}**: {e['ours']:.1f} % vs the paper's {e['paper']:g} % "
+        line = (f"- **{_label(m)}**: {e['ours']:.1f} % vs the paper's {e['paper']:g} % "
                 f"({e['difference_points']:+.1f} points).")
         if "failed_conditions" in e:
             tasks = "; ".join(
@@ -788,7 +828,7 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                                      ("pour_err_xz_mm", "eq. 31 x–z [mm]")):
                         if s.get(f"{col}_median") is not None:
                             sec.append(f"{lab} {s[f'{col}_median']:.3g}")
-                    rows.append([sid, METHOD_LABELS[method],
+                    rows.append([sid, _label(method),
                                  f"{s['position_err_mm_mean']:.2f} ± "
                                  f"{s['position_err_mm_sd'] or 0:.2f}",
                                  f"{s['position_err_mm_median']:.2f}",
@@ -796,7 +836,7 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                                  f"{s['orientation_err_rad_mean']:.3f} ± "
                                  f"{s['orientation_err_rad_sd'] or 0:.3f}",
                                  ", ".join(sec) or "–"])
-            rows.append([f"{task_id} (task)", METHOD_LABELS[method], "", "", "",
+            rows.append([f"{task_id} (task)", _label(method), "", "", "",
                          f"PhJL max {e['phjl_max']:.3f} (Euclidean {e['phjl_euclid_max']:.3f})",
                          f"within mechanical ranges {e['within_mechanical_rate']:.1f} %; "
                          f"start jump max {e['start_jump_deg_max']:.1f}°"])
@@ -892,10 +932,10 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
     rows = []
     for m, v in summary["cycle_time_ms"].items():
         per = summary["cycle_time_ms_per_subtask"][m]
-        rows.append([METHOD_LABELS[m], f"{v:.4g}",
+        rows.append([_label(m), f"{v:.4g}",
                      ", ".join(f"{s}: {x:.4g}" for s, x in per.items()),
-                     f"{PAPER_CYCLE_MS[m]:g}"])
-    ratio = summary.get("cycle_ratio_ik_jacobian_over_dmp")
+                     _f(methods.get(m).paper_cycle_ms, "g")])
+    ratios = _cycle_ratio_lines(summary)
     load = summary.get("cycle_time_load_average")
     load_txt = (f" The machine's 1-minute load average was {load:.1f} while timing (on "
                 f"{summary.get('cycle_time_cpus')} CPUs): absolute times are inflated by other "
@@ -905,8 +945,7 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             "trajectory), median over repeats, same machine and run, one CPU thread. The paper "
             "measured MATLAB R2014b on a Core 2 Duo." + load_txt, "",
             _table(["method", "ours [ms] (mean of subtasks)", "per subtask [ms]", "paper [ms]"],
-                   rows), "",
-            f"Ratio IK inverse Jacobian / DMP: **{ratio}×** (paper: 7.2 / 0.4 = 18×).", ""]
+                   rows), "", *ratios]
 
     tip = ", ".join(f"{v:.3f}" for v in summary["bottle_tip_in_hand_m"].values())
     mouth = summary.get("mouth_palm_source") or {}

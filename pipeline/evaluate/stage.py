@@ -46,7 +46,7 @@ from pipeline.core.schema import read_json_object, read_parquet_table
 from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASKS, TASKS
 from pipeline.evaluate import baselines as bl
 from pipeline.evaluate import indices as mt
-from pipeline.evaluate import report
+from pipeline.evaluate import methods, report
 from pipeline.evaluate.errors import EvaluateInputError
 from pipeline.evaluate.params import SECTIONS
 from pipeline.evaluate.recording import record
@@ -57,7 +57,6 @@ from pipeline.planner.runtime import planner_from_params, rest_posture_from_para
 STAGE = "evaluate"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).
 PARAMS = ("seed", "subject", "limits", "planner", "executability", "evaluate", "rerun", "paths")
-METHODS = ("dmp", "ik_jacobian", "ik_swivel")
 # The subtask timed for the cycle time of each task (one plan call = one subtask).
 TIMED_SUBTASKS = ("1-1", "2-1", "3-1")
 # Subtasks whose orientation threshold the feasibility sweep checks (the paper's scored
@@ -318,9 +317,10 @@ class Context:
                                 forearm, self.mouth_palm, self.pour_pronation, self.tip_in_hand)
 
     def planner_for(self, method: str, targets: tg.Targets, objects) -> mt.SubtaskPlanner:
-        if method == "dmp":
+        """The planner of `method` (`methods` table; an unknown name raises) for `targets`."""
+        if method == methods.DMP:
             return dmp_subtask_planner(self.planner, targets, objects)
-        return bl.subtask_planner(method, targets, self.durations, self.settings)
+        return methods.subtask_planner(method, targets, self.durations, self.settings)
 
     def executability(self, planned: dict[str, mt.PlannedSubtask], targets: tg.Targets
                       ) -> dict[str, ex.Executability]:
@@ -339,7 +339,7 @@ class Context:
         """Plan, score and (optionally) check the executability of one method on one task."""
         plan = self.planner_for(method, targets, objects)
         start = time.perf_counter()
-        with adaptation_loops(self.planner, loops if method == "dmp" else None):
+        with adaptation_loops(self.planner, loops if method == methods.DMP else None):
             planned = mt.run_task_chain(targets.task, plan, targets.rest_q)
         wall = time.perf_counter() - start
         per_sub, per_trial = mt.score_task(planned, targets, self.physiological,
@@ -416,12 +416,12 @@ def evaluate_ca(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame, dict, dict]:
         targets = ctx.targets(task_id, objects, np.full(n_pos, ca.upper_arm_m),
                               np.full(n_pos, ca.forearm_m))
         planned_all, task_trials = {}, []
-        for method in METHODS:
+        for method in methods.names():
             res = ctx.run(method, targets, objects)
             walls[f"{task_id}/{method}"] = res.wall_s
             planned_all[method] = res.planned
             tags = {"method": method, "task": task_id, "subject_id": "ca", "analysis": "ca",
-                    "loops": ctx.planner.loops if method == "dmp" else -1}
+                    "loops": ctx.planner.loops if method == methods.DMP else -1}
             subs.append(_annotate(res.per_sub, objects, task_id, **tags))
             task_trials.append(_annotate(res.per_trial, objects, task_id, **tags))
             log.info("CA %s %s: %d positions, success %.1f %%, executable %.1f %%, %.1f s",
@@ -458,8 +458,8 @@ def evaluate_ca_loops(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame]:
                 continue
             targets = ctx.targets(task_id, objects, np.full(n_pos, ca.upper_arm_m),
                                   np.full(n_pos, ca.forearm_m))
-            res = ctx.run("dmp", targets, objects, loops=loops)
-            tags = {"method": "dmp", "task": task_id, "subject_id": "ca", "analysis": "ca",
+            res = ctx.run(methods.DMP, targets, objects, loops=loops)
+            tags = {"method": methods.DMP, "task": task_id, "subject_id": "ca", "analysis": "ca",
                     "loops": loops}
             subs.append(_annotate(res.per_sub, objects, task_id, **tags))
             trials.append(_annotate(res.per_trial, objects, task_id, **tags))
@@ -488,7 +488,7 @@ def evaluate_gca(ctx: Context, subjects: pd.DataFrame, loops: int | None = None,
             ua = np.repeat(batch["upper_arm_m"].to_numpy(float), n_pos)
             fa = np.repeat(batch["forearm_m"].to_numpy(float), n_pos)
             targets = ctx.targets(task_id, tiled, ua, fa)
-            res = ctx.run("dmp", targets, tiled, loops=loops, check_execution=check_execution)
+            res = ctx.run(methods.DMP, targets, tiled, loops=loops, check_execution=check_execution)
             sid = np.repeat(batch["subject_id"].to_numpy(str), n_pos)
             first = objects[TASKS[task_id].objects[0]]
             for df, out in ((res.per_sub, subs), (res.per_trial, trials)):
@@ -502,7 +502,7 @@ def evaluate_gca(ctx: Context, subjects: pd.DataFrame, loops: int | None = None,
                     forearm_m=fa[flat],
                     subject_id=sid[flat],
                     task=task_id,
-                    method="dmp",
+                    method=methods.DMP,
                     analysis="gca",
                     loops=n_loops,
                 )
@@ -560,8 +560,8 @@ def evaluate_variants(ctx: Context) -> pd.DataFrame:
                               np.full(n_pos, ca.forearm_m))
         for name in VARIANTS:
             given = variant_targets(ctx, targets, name)
-            for method in bl.METHODS:
-                plan = bl.subtask_planner(method, given, ctx.durations, ctx.settings)
+            for method in methods.baseline_names():
+                plan = methods.subtask_planner(method, given, ctx.durations, ctx.settings)
                 planned = mt.run_task_chain(task_id, plan, targets.rest_q)
                 _, trial = mt.score_task(planned, given, ctx.physiological, ctx.mechanical,
                                          ctx.thresholds, ctx.params.evaluate.glass_height_m,
@@ -745,7 +745,7 @@ def cycle_times(ctx: Context) -> dict[str, dict[str, float]]:
     """Median wall time of one plan call (one subtask, one position) per method [s]."""
     ca = ctx.params.evaluate.ca_subject
     repeats = ctx.params.evaluate.timing_repeats
-    out: dict[str, dict[str, float]] = {m: {} for m in METHODS}
+    out: dict[str, dict[str, float]] = {m: {} for m in methods.names()}
     ua, fa = np.array([ca.upper_arm_m]), np.array([ca.forearm_m])
     for sub_id in TIMED_SUBTASKS:
         task_id = SUBTASKS[sub_id].task
@@ -753,7 +753,7 @@ def cycle_times(ctx: Context) -> dict[str, dict[str, float]]:
         if len(next(iter(objects.values()))) == 0:
             continue
         targets = ctx.targets(task_id, objects, ua, fa)
-        for method in METHODS:
+        for method in methods.names():
             plan = ctx.planner_for(method, targets, objects)
             timing = mt.cycle_time(
                 lambda plan=plan, s=sub_id, q0=targets.rest_q: plan(s, q0),
@@ -767,27 +767,28 @@ def cycle_times(ctx: Context) -> dict[str, dict[str, float]]:
 def statistics(ca_sub: pd.DataFrame, ca_trial: pd.DataFrame, alpha: float) -> pd.DataFrame:
     """Wilcoxon signed-rank DMP vs each baseline, paired per position, Bonferroni."""
     comparisons = []
+    dmp = methods.DMP
     scored = ca_sub[ca_sub["scored"]]
     for (_task, sub_id), group in scored.groupby(["task", "subtask"], sort=False):
         wide = {m: g.sort_values("position_index") for m, g in group.groupby("method")}
         for metric in ("position_err_mm", "orientation_err_rad", "phjl"):
-            for base in bl.METHODS:
-                if "dmp" in wide and base in wide:
+            for base in methods.baseline_names():
+                if dmp in wide and base in wide:
                     comparisons.append(
                         (
-                            f"{sub_id} {metric}: dmp vs {base}",
-                            wide["dmp"][metric].to_numpy(),
+                            f"{sub_id} {metric}: {dmp} vs {base}",
+                            wide[dmp][metric].to_numpy(),
                             wide[base][metric].to_numpy(),
                         )
                     )
     for task_id, group in ca_trial.groupby("task", sort=False):
         wide = {m: g.sort_values("position_index") for m, g in group.groupby("method")}
-        for base in bl.METHODS:
-            if "dmp" in wide and base in wide:
+        for base in methods.baseline_names():
+            if dmp in wide and base in wide:
                 comparisons.append(
                     (
-                        f"{task_id} success: dmp vs {base}",
-                        wide["dmp"]["success"].to_numpy(float),
+                        f"{task_id} success: {dmp} vs {base}",
+                        wide[dmp]["success"].to_numpy(float),
                         wide[base]["success"].to_numpy(float),
                     )
                 )
@@ -802,7 +803,7 @@ def _sample_positions(ca_trial: pd.DataFrame, task_id: str, n: int) -> list[int]
     already picked), then positions spread over the rest."""
     rows = ca_trial[ca_trial["task"] == task_id]
     picks: list[int] = []
-    for method in ("dmp", *bl.METHODS):
+    for method in methods.names():  # the DMP first, then each baseline
         failed = rows[(rows["method"] == method) & ~rows["success"]]["position_index"]
         new = [int(p) for p in failed if int(p) not in picks]
         if new and len(picks) < n:

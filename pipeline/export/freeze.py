@@ -20,6 +20,7 @@ from torch import nn
 from pipeline.planner import description
 from pipeline.planner.artifact import sha256_file
 from pipeline.planner.envelope import status_reasons
+from pipeline.planner.outputs import PlanOutputs
 
 
 def chained_plans(
@@ -167,10 +168,10 @@ def chained_batches(
 
 def chained_reference(
     safe: nn.Module, batch: ChainedBatch
-) -> Iterator[tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]]:
+) -> Iterator[tuple[tuple[torch.Tensor, ...], PlanOutputs[torch.Tensor]]]:
     """``(request, reference)`` of each subtask of `batch`, in order: the requests
     `chained_plans` builds (each subtask starts where the unguarded planner's previous plan
-    ends) and `safe`'s answer to them (q, qd, n_valid, status), computed once for both."""
+    ends) and `safe`'s answer to them (`PlanOutputs`), computed once for both."""
     planner = safe.planner
     ctx = torch.as_tensor(batch.contexts)
     arm = torch.as_tensor(batch.arms)
@@ -183,9 +184,8 @@ def chained_reference(
         ref = safe(*request)
         # Rows the envelope passes carry the planner's plan in the reference (the guard only
         # masks refused rows); the refused ones are planned again, unguarded, for their end.
-        q, n_valid, status = ref[0], ref[2], ref[3]
-        nxt = q[rows, (n_valid - 1).clamp(min=0)].clone()
-        refused = status != 0
+        nxt = ref.q[rows, (ref.n_valid - 1).clamp(min=0)].clone()
+        refused = ref.status != 0
         if refused.any():
             sel = torch.nonzero(refused).flatten()
             q_raw, _, n_raw = planner(*(t[sel] for t in request))
@@ -194,14 +194,14 @@ def chained_reference(
         q0 = nxt
 
 
-def replan_requests(request: Sequence[torch.Tensor], reference: Sequence[torch.Tensor],
+def replan_requests(request: Sequence[torch.Tensor], reference: PlanOutputs[torch.Tensor],
                     every: int, rows: int) -> tuple[torch.Tensor, ...] | None:
     """Replans from the commanded state every `every` samples along the first `rows` accepted
     plans of a reference batch: (index, context, arm, q[k], qd[k]) for each such k < n_valid - 1,
     the state a controller replanning on that period hands the planner; None if there are none.
     """
-    q, qd, n_valid, status = reference
-    accepted = torch.nonzero(status == 0).flatten()[:rows]
+    q, qd, n_valid = reference.q, reference.qd, reference.n_valid
+    accepted = torch.nonzero(reference.status == 0).flatten()[:rows]
     parts: list[list[torch.Tensor]] = [[], [], [], [], []]
     for r in accepted.tolist():
         ticks = torch.arange(every, int(n_valid[r]) - 1, every)
@@ -230,14 +230,15 @@ class ParityResult:
     refusals: dict[str, int] = field(default_factory=dict)  # runtime rows per refusal reason
     mismatches: list[dict[str, Any]] = field(default_factory=list)  # the first few, for the log
 
-    def add(self, got: Sequence[np.ndarray], ref: Sequence[torch.Tensor],
+    def add(self, got: PlanOutputs[np.ndarray], ref: PlanOutputs[torch.Tensor],
             request: Sequence[torch.Tensor] | None = None) -> None:
-        """Fold one batch in: the runtime's (q, qd, n_valid, status) `got` against the Python
-        reference. Refused rows must be refused by both with the same status word and are not
-        compared on values; compared samples: every sample of the (T, 5) output, the held ones
-        past n_valid included."""
-        q, qd, n_valid, status = (t.numpy() for t in ref)
-        gq, gqd, gnv, gst = got
+        """Fold one batch in: the runtime's `got` against the Python reference `ref`. Refused
+        rows must be refused by both with the same status word and are not compared on values;
+        compared samples: every sample of the (T, 5) output, the held ones past n_valid
+        included."""
+        q, qd, n_valid, status = (ref.q.numpy(), ref.qd.numpy(), ref.n_valid.numpy(),
+                                  ref.status.numpy())
+        gq, gqd, gnv, gst = got.q, got.qd, got.n_valid, got.status
         self.n_rows += len(status)
         self.n_refused += int((gst != 0).sum())
         for code in gst[gst != 0].tolist():

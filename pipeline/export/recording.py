@@ -70,18 +70,18 @@ def plan_cases(params: Any, planner: Any, frozen: Any, inputs: dict, subtasks: l
         req = stacked_requests(chained_plans(planner, [subtasks.index(s) for s in ids], ctx,
                                              arm, rest))
         with torch.no_grad():
-            ref = planner(*req)
-        got = frozen(*req)
+            q_ref, _, n_ref = planner(*req)  # the in-process planner: (q, qd, n_valid)
+        got = frozen(*req)  # the artifact's `PlanOutputs`
         for p in range(len(ctx)):
             rows = [k * len(ctx) + p for k in range(len(ids))]  # chunk, then subtask
-            refused = [r for r in rows if int(got[3][r]) != 0]
+            refused = [r for r in rows if int(got.status[r]) != 0]
             if refused:
                 refusals.append(f"{task_id} position {p}: the artifact refuses "
-                                f"{[status_reasons(int(got[3][r])) for r in refused]}")
+                                f"{[status_reasons(int(got.status[r])) for r in refused]}")
                 logging.getLogger(f"pipeline.{STAGE}").warning("rerun: %s", refusals[-1])
                 continue
             traj = {}
-            for name, (q, _, n_valid) in (("pipeline", ref[:3]), ("artifact", got[:3])):
+            for name, q, n_valid in (("pipeline", q_ref, n_ref), ("artifact", got.q, got.n_valid)):
                 traj[name] = np.concatenate([np.asarray(q[r, : int(n_valid[r])]) for r in rows])
             n = min(len(traj["pipeline"]), len(traj["artifact"]))
             diff = traj["artifact"][:n] - traj["pipeline"][:n]

@@ -17,7 +17,6 @@ only once the parity check has passed (built in a temporary sibling, `pipeline.c
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import time
@@ -31,9 +30,10 @@ import torch
 
 from pipeline.core import kinematics as kin
 from pipeline.core.atomic import atomic_dir, atomic_write_text
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import Paths, load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import Paths, stage_sections
 from pipeline.core.schema import read_json_object, read_parquet_table
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASKS, TASKS
 from pipeline.export import freeze, recording
 from pipeline.export.errors import ExportInputError, ExportParityError
@@ -132,14 +132,8 @@ def arm_range(params, subjects: pd.DataFrame) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"python -m pipeline {STAGE}")
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv or [])
-    params = load_params(
-        args.params, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS})
-    )  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS}))
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     torch.set_num_threads(1)
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -393,7 +387,7 @@ def example_request(safe: SafePlanner, requests: tuple[torch.Tensor, ...] | None
         return None
     part = tuple(t[rows] for t in requests)
     with torch.no_grad():
-        status = safe(*part)[3]
+        status = safe(*part).status
     ok = torch.nonzero(status == 0).flatten()
     return artifact.example_request(part, int(ok[0])) if len(ok) else None
 

@@ -64,7 +64,7 @@ class FitParams(Section):
         return DMPConstants(self.alpha_q, self.beta_q, self.alpha_x)
 
     def allocation_settings(self, method: str | None = None):
-        from pipeline.core.dmp import AllocationSettings
+        from pipeline.fit.subtask import AllocationSettings
 
         return AllocationSettings(
             method or self.allocation, self.alpha_z, self.beta_z, self.gamma_z, self.delta_z,
@@ -74,7 +74,7 @@ class FitParams(Section):
     def critical_settings(self):
         import math
 
-        from pipeline.core.dmp import CriticalSettings
+        from pipeline.fit.subtask import CriticalSettings
 
         return CriticalSettings(
             self.hysteresis, math.radians(self.min_prominence_deg), self.rest_fraction,

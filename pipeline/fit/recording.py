@@ -21,6 +21,7 @@ import rerun.blueprint as rrb
 
 from pipeline.core import dmp, viz
 from pipeline.core.kinematics import JOINTS
+from pipeline.fit import subtask as fitting
 
 STAGE = "fit"
 
@@ -55,7 +56,7 @@ def blueprint(trials: list[str], subtasks: list[str]) -> rrb.Blueprint:
     return viz.blueprint(root)
 
 
-def _record_kernels(rec: rr.RecordingStream, sub: str, model: dmp.SubtaskModel) -> None:
+def _record_kernels(rec: rr.RecordingStream, sub: str, model: fitting.SubtaskModel) -> None:
     x = np.linspace(0.0, 1.0, 400)
     for j, jn in enumerate(JOINTS):
         psi = dmp.kernels(x, model.basis.centres[j], model.basis.widths[j])  # (T, N)
@@ -78,7 +79,7 @@ def _record_trial(
     results: dict[str, Any],
     items: dict[tuple[str, str], tuple[int, dict]],
     grid_samples: int,
-    demo_of: Callable[[dict[str, Any]], dmp.Demo],
+    demo_of: Callable[[dict[str, Any]], fitting.Demo],
 ) -> None:
     demo_pieces: list[tuple[np.ndarray, np.ndarray]] = []
     dmp_pieces: list[tuple[np.ndarray, np.ndarray]] = []
@@ -88,7 +89,7 @@ def _record_trial(
             continue
         i, it = items[(tid, sub)]
         demo = demo_of(it)
-        maps = dmp.model_maps(res.model, grid_samples)
+        maps = fitting.model_maps(res.model, grid_samples)
         rec_q = dmp.reconstruct(
             maps, demo.s, res.q0[i], res.g[i], res.scale[i][:, None] * res.weights[i]
         )
@@ -124,7 +125,7 @@ def record(
     by_sub: dict[str, list[dict[str, Any]]],
     skipped: list[dict[str, Any]],
     rrd_dir: Path,
-    demo_of: Callable[[dict[str, Any]], dmp.Demo],
+    demo_of: Callable[[dict[str, Any]], fitting.Demo],
 ) -> None:
     """Record the kernel bases and the sampled trials' fits into ``<rrd_dir>/fit.rrd``.
 

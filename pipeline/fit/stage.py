@@ -13,7 +13,6 @@ critical points) and over subtasks (pooling, fitting).
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import shutil
@@ -26,15 +25,16 @@ import pandas as pd
 import pyarrow as pa
 from joblib import Parallel, delayed
 
-from pipeline.core import dmp
 from pipeline.core.atomic import atomic_dir
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import stage_sections
 from pipeline.core.schema import check_table
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.stream import ParquetStream
 from pipeline.core.tasks import SUBTASK_IDS
+from pipeline.fit import subtask as fitting
 from pipeline.fit.errors import FitInputError
 from pipeline.fit.params import SECTIONS, FitParams
 from pipeline.fit.recording import record
@@ -106,10 +106,10 @@ def _read_trial(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, q, gap
 
 
-def _cut(t: np.ndarray, q: np.ndarray, t0: float, t1: float, p: FitParams) -> dmp.Demo:
-    """The demonstration between t0 and t1 of a trial, smoothed (`dmp.prepare_demo`)."""
+def _cut(t: np.ndarray, q: np.ndarray, t0: float, t1: float, p: FitParams) -> fitting.Demo:
+    """The demonstration between t0 and t1 of a trial, smoothed (`fitting.prepare_demo`)."""
     tt, qq = _demo_samples(t, q, t0, t1, 1.0 / float(np.median(np.diff(t))))
-    return dmp.prepare_demo(tt, qq, p.smooth_window_s, p.polyorder)
+    return fitting.prepare_demo(tt, qq, p.smooth_window_s, p.polyorder)
 
 
 DEMO_FIELDS = ("s", "q", "qs", "dq", "ddq")
@@ -131,7 +131,7 @@ def prepare_trial(
             out.append({"trial_id": r.trial_id, "subtask": r.subtask, "skipped": "gap"})
             continue
         demo = _cut(t, q, r.t_start, r.t_end, p)
-        q0, g, ranges, tau = dmp.demo_summary(demo)
+        q0, g, ranges, tau = fitting.demo_summary(demo)
         key = f"d{len(arrays) // len(DEMO_FIELDS)}"
         for field in DEMO_FIELDS:
             arrays[f"{key}.{field}"] = getattr(demo, field)
@@ -141,7 +141,7 @@ def prepare_trial(
                 "subtask": r.subtask,
                 "t_start": r.t_start,
                 "t_end": r.t_end,
-                "points": dmp.demo_critical_points(demo, crit),
+                "points": fitting.demo_critical_points(demo, crit),
                 "q0": q0,
                 "g": g,
                 "range": ranges,
@@ -154,11 +154,11 @@ def prepare_trial(
     return out
 
 
-def _spilled_demo(it: dict[str, Any]) -> dmp.Demo:
+def _spilled_demo(it: dict[str, Any]) -> fitting.Demo:
     """The demonstration `prepare_trial` left on disk for item `it` (the same arrays)."""
     path, key = it["spill"]
     with np.load(path) as z:
-        return dmp.Demo(*(z[f"{key}.{f}"] for f in DEMO_FIELDS), tau=float(it["tau"]))
+        return fitting.Demo(*(z[f"{key}.{f}"] for f in DEMO_FIELDS), tau=float(it["tau"]))
 
 
 Variant = tuple[int, str]  # (kernel count, allocation)
@@ -166,13 +166,13 @@ Variant = tuple[int, str]  # (kernel count, allocation)
 
 def subtask_models(
     items: list[dict[str, Any]], p: FitParams, variants: list[Variant]
-) -> dict[Variant, dmp.SubtaskModel]:
+) -> dict[Variant, fitting.SubtaskModel]:
     """One subtask's shared model (basis, modes, amplitude) per variant, from the summaries."""
     points = [it["points"] for it in items]
     q0, g, ranges = (np.stack([it[k] for it in items]) for k in ("q0", "g", "range"))
     taus = [it["tau"] for it in items]
     return {
-        (n, alloc): dmp.subtask_model(points, q0, g, ranges, taus, n, p.constants(),
+        (n, alloc): fitting.subtask_model(points, q0, g, ranges, taus, n, p.constants(),
                                       p.allocation_settings(alloc), p.critical_settings(),
                                       p.mode_threshold)
         for n, alloc in variants
@@ -183,7 +183,7 @@ def subtask_models(
 class SubtaskResult:
     """One subtask's fit with the stage's kernels, and the sweep's RMSE per variant."""
 
-    model: dmp.SubtaskModel
+    model: fitting.SubtaskModel
     q0: np.ndarray  # (D, J)
     g: np.ndarray
     scale: np.ndarray  # (D, J)
@@ -195,7 +195,7 @@ class SubtaskResult:
 
 def fit_subtask_streamed(
     items: list[dict[str, Any]],
-    models: dict[Variant, dmp.SubtaskModel],
+    models: dict[Variant, fitting.SubtaskModel],
     main: Variant,
     sweep: list[Variant],
     p: FitParams,
@@ -204,15 +204,15 @@ def fit_subtask_streamed(
     at a time, fitted with the main model and reconstructed with each sweep variant's.
 
     Memory holds one demonstration and the rollout maps of this subtask's variants, whatever
-    the number of trials. The same numbers as `dmp.fit_subtask` on all demonstrations at once.
+    the number of trials. The same numbers as `fitting.fit_subtask` on all demonstrations at once.
     """
-    maps = {v: dmp.model_maps(m, p.grid_samples) for v, m in models.items()}
+    maps = {v: fitting.model_maps(m, p.grid_samples) for v, m in models.items()}
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("weights", "scale", "rmse", "residual")}
     swept: dict[Variant, list[np.ndarray]] = {v: [] for v in sweep}
     for it in items:
         demo = _spilled_demo(it)
         for v in dict.fromkeys([main, *sweep]):
-            weights, scale, rmse, residual = dmp.fit_demo(demo, models[v], maps[v])
+            weights, scale, rmse, residual = fitting.fit_demo(demo, models[v], maps[v])
             if v == main:
                 for k, a in zip(out, (weights, scale, rmse, residual), strict=True):
                     out[k].append(a)
@@ -289,12 +289,8 @@ def trial_demos(path: Path, p: FitParams) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline fit", description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv)
-    params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, SECTIONS), __doc__)
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     p = params.fit
 
     seg_path = paths["segments"] / "boundaries.parquet"

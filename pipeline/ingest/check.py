@@ -7,7 +7,7 @@ the contract; otherwise raises `ManifestError` (one line per violation, each nam
 column; ``python -m pipeline`` turns it into exit code 2). Reads only; writes nothing.
 
 It also refuses (exit 2) while ``paths.sim`` holds files `simulate` did not write
-(`pipeline.core.simfolder`): a lab session dropped into ``data/sim/`` would pass the manifest
+(`pipeline.ingest.simfolder`): a lab session dropped into ``data/sim/`` would pass the manifest
 check and be deleted by the next ``dvc repro``. ``--sim-only`` runs that check alone (``make
 repro`` runs it before ``dvc repro``; an absent ``data/sim/`` passes).
 """
@@ -20,10 +20,10 @@ from pathlib import Path
 
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.readonly import read_only
-from pipeline.core.simfolder import refuse_foreign
 from pipeline.ingest.errors import ManifestError
 from pipeline.ingest.manifest import check_recordings
 from pipeline.ingest.params import SECTIONS
+from pipeline.ingest.simfolder import refuse_foreign
 
 PARAMS = ("seed", "ingest", "paths")
 

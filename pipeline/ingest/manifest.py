@@ -34,6 +34,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import pandas as pd
 
+from pipeline.core import recording_formats
 from pipeline.core.sqlite_uri import uri_unsafe_chars
 from pipeline.core.tasks import TASKS, object_columns
 from pipeline.ingest.params import IngestParams
@@ -289,7 +290,8 @@ def check_recordings(root: Path | str, cfg: IngestParams) -> ManifestCheck:
             if name == "nesm_path" and os.path.isdir(real):
                 # The folder is reached through a clean symlink (pipeline.core.sqlite_uri); a
                 # storage file's own name is written in metadata.yaml and cannot be aliased.
-                for db in sorted(Path(real).glob("*.db3")):
+                sqlite = [f.suffix for f in recording_formats.FORMATS.values() if f.sqlite]
+                for db in sorted(p for s in sqlite for p in Path(real).glob(f"*{s}")):
                     if uri_unsafe_chars(db.name):
                         fail(name, f"the bag's storage file {db.name!r} holds "
                              f"{' '.join(repr(c) for c in uri_unsafe_chars(db.name))}, which "

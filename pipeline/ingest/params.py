@@ -6,39 +6,16 @@ real rig with other names is configured, never patched.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, field_validator, model_validator
 
 from pipeline.core.kinematics import NESM_JOINTS
-from pipeline.core.params import Section
+from pipeline.core.params import RosTopics, Section
+from pipeline.core.schema import MANIFEST
 from pipeline.core.tasks import OBJECTS
 
-MANIFEST_COLUMNS = (
-    "trial_id",
-    "subject_id",
-    "upper_arm_m",
-    "forearm_m",
-    "task",
-    "position_index",
-    "repetition",
-    "nesm_path",
-    "imu_path",
-)
-
-
-class IngestTopics(Section):
-    joint_states: str = "/nesm/joint_states"
-    events: str = "/nesm/events"
-    # `{object}` is replaced by each object name of the trial's task.
-    object_pose: str = "/optitrack/{object}/pose"
-    imu_forearm: str = "/imu/forearm"
-    imu_hand: str = "/imu/hand"
-
-    @field_validator("object_pose")
-    @classmethod
-    def _has_placeholder(cls, value: str) -> str:
-        if "{object}" not in value:
-            raise ValueError("must contain the placeholder '{object}'")
-        return value
+MANIFEST_COLUMNS = tuple(MANIFEST)  # the contract's columns (docs/contracts.md), in its order
 
 
 class IngestMsgTypes(Section):
@@ -124,8 +101,9 @@ class RigidTransform(Section):
     `rpy_deg` are extrinsic x-y-z Euler angles (scipy ``"xyz"``), as in ``protocol``.
     """
 
-    translation_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # No default: a rig's calibration has no neutral value that could stand in for it.
+    translation_m: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
 
     def apply(self, points):
         """Points (..., 3) from the tracker frame to the base frame."""
@@ -145,28 +123,14 @@ class ImuParams(Section):
     forearm_axis_in_hand_sensor: tuple[float, float, float] = (0.0, 0.0, 1.0)
     # How wPS at the still pose is known: "palm_down" (the protocol's calibration pose:
     # palm on the table, eq. 24 applied to the NESM joints) or "zero".
-    still_pose_wps: str = "palm_down"
+    still_pose_wps: Literal["palm_down", "zero"] = "palm_down"
     angle_meas_std_deg: float = Field(default=2.0, gt=0)
     rate_meas_std_deg_s: float = Field(default=1.0, gt=0)
     rate_process_std_deg_s2: float = Field(default=400.0, gt=0)  # white angular acceleration
     bias_process_std_deg_s: float = Field(default=0.05, gt=0)  # bias random walk per sqrt(s)
     innovation_gate_sigma: float = Field(default=4.0, gt=1.0)  # outliers of the angle
     # "filterpy" (the reference) or "numpy" (same equations, ~8x faster; tested against it).
-    kalman_backend: str = "numpy"
-
-    @field_validator("kalman_backend")
-    @classmethod
-    def _known_backend(cls, value: str) -> str:
-        if value not in ("numpy", "filterpy"):
-            raise ValueError("must be 'numpy' or 'filterpy'")
-        return value
-
-    @field_validator("still_pose_wps")
-    @classmethod
-    def _known_mode(cls, value: str) -> str:
-        if value not in ("palm_down", "zero"):
-            raise ValueError("must be 'palm_down' or 'zero'")
-        return value
+    kalman_backend: Literal["numpy", "filterpy"] = "numpy"
 
 
 class ClockParams(Section):
@@ -191,10 +155,10 @@ class IngestParams(Section):
     n_jobs: int = Field(default=2, ge=1, le=64)
     joint_names: list[str] = Field(default=list(NESM_JOINTS), min_length=1)
     objects: list[str] = Field(default=list(OBJECTS))
-    topics: IngestTopics = IngestTopics()
+    topics: RosTopics
     msgtypes: IngestMsgTypes = IngestMsgTypes()
     manifest: Manifest = Manifest()
-    tracker_to_base: RigidTransform = RigidTransform()
+    tracker_to_base: RigidTransform
     imu: ImuParams = ImuParams()
     clock: ClockParams = ClockParams()
     plausibility: Plausibility = Plausibility()

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.core import recording_formats
 from pipeline.core.readonly import RecordingsWriteRefused
 from pipeline.core.sqlite_uri import uri_safe_dir, uri_unsafe_chars
 from pipeline.ingest import bulk
@@ -32,7 +33,7 @@ from pipeline.ingest.errors import WHOLE_FILE, RecordingError
 from pipeline.ingest.mcap_chunks import McapChunkError, read_channels
 from pipeline.ingest.params import IngestParams
 
-NESM_FORMATS = ("ros1", "ros2_sqlite3", "ros2_mcap")
+NESM_FORMATS = recording_formats.names()
 
 # Per-process caches of the libraries' deserialisers, keyed by the message definition text the
 # recording carries: generating them costs more than reading a trial, and every trial of a rig
@@ -118,23 +119,25 @@ def sha256_path(path: str | Path) -> str:
 
 
 def detect_format(path: str | Path) -> str:
-    """``ros1`` | ``ros2_sqlite3`` | ``ros2_mcap`` from the path; `RecordingError` otherwise."""
+    """The `pipeline.core.recording_formats` name of the log at `path` (a file by its suffix,
+    a bag folder by its storage file); `RecordingError` otherwise."""
     path = Path(path)
     if not path.exists():
         raise RecordingError(path, "recording does not exist", rule="missing_file")
     if path.is_file():
-        fmt = {".bag": "ros1", ".db3": "ros2_sqlite3", ".mcap": "ros2_mcap"}.get(path.suffix)
+        fmt = recording_formats.by_file_suffix(path.suffix)
         if fmt is None:
             raise RecordingError(path, f"unknown recording format (suffix {path.suffix!r}; "
-                                 ".bag, .db3 or .mcap)", rule="format")
-        return fmt
+                                 f"{recording_formats.suffix_list()})", rule="format")
+        return fmt.name
     storage = {p.suffix for p in path.iterdir()}
-    if ".mcap" in storage:
-        return "ros2_mcap"
-    if ".db3" in storage:
-        return "ros2_sqlite3"
-    raise RecordingError(path, f"bag directory holds no .db3 or .mcap storage ({sorted(storage)})",
-                         rule="format")
+    fmt = recording_formats.by_storage(storage)
+    if fmt is None:
+        folders = tuple(f for f in recording_formats.FORMATS.values() if f.folder)
+        raise RecordingError(path, f"bag directory holds no "
+                             f"{recording_formats.suffix_list(folders)} storage "
+                             f"({sorted(storage)})", rule="format")
+    return fmt.name
 
 
 # --------------------------------------------------------------------------- stream checks
@@ -335,14 +338,17 @@ class _Bag:
 
 
 @contextmanager
-def _open_bag(path: Path, fmt: str) -> Iterator[_Bag]:
+def _open_bag(path: Path, fmt: str, aliased: bool = False) -> Iterator[_Bag]:
     """AnyReader; for a ROS 1 bag whose embedded definitions AnyReader cannot build (legacy
-    ``roslib/Header``), rosbags' ROS 1 reader with the Noetic definitions (same wire format)."""
+    ``roslib/Header``), rosbags' ROS 1 reader with the Noetic definitions (same wire format).
+    `fmt` is a `pipeline.core.recording_formats` name; `aliased`: `path` is the clean symlink
+    an SQLite bag is opened through."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
-    if fmt == "ros2_sqlite3" and uri_unsafe_chars(os.path.realpath(path)):
+    spec = recording_formats.get(fmt)
+    if spec.sqlite and not aliased and uri_unsafe_chars(os.path.realpath(path)):
         # rosbags builds the SQLite URI unescaped: open the bag through a clean symlink.
-        with uri_safe_dir(path) as safe, _open_bag(safe, "ros2_aliased") as bag:
+        with uri_safe_dir(path) as safe, _open_bag(safe, fmt, aliased=True) as bag:
             yield bag
         return
     reader = AnyReader([path])
@@ -350,7 +356,7 @@ def _open_bag(path: Path, fmt: str) -> Iterator[_Bag]:
     try:
         reader.open()
     except AnyReaderError as exc:
-        if fmt != "ros1" or "unknown" not in str(exc).lower():
+        if spec.ros != 1 or "unknown" not in str(exc).lower():
             raise
         legacy = str(exc)
     if legacy is None:

@@ -18,12 +18,16 @@ from pathlib import Path, PurePosixPath
 
 import pandas as pd
 
+from pipeline.core import recording_formats
 from pipeline.core.errors import InputError
 
 SCENE_FILES = ("train_positions.parquet", "eval_positions.parquet", "gca_subjects.parquet",
                "scene.json")
 TRUTH_FILES = ("joints.parquet", "boundaries.parquet", "clock.parquet", "objects.parquet")
 MANIFEST = "trials.csv"
+# A manifest path ending so is one file (a single-file NESM log, or the IMU log), else a bag folder.
+_FILE_SUFFIXES = (*(f.suffix for f in recording_formats.FORMATS.values() if not f.folder),
+                  recording_formats.IMU_SUFFIX)
 
 
 class SimFolderError(InputError):
@@ -81,12 +85,12 @@ def foreign_files(folder: str | Path, recordings: str = "data/recordings") -> li
                 foreign_rows[rel] = f"named by trials.csv row {tid!r}, which simulate did not " \
                                     "write (no truth/clock.parquet entry)"
                 continue
-            if rel.endswith((".bag", ".mcap")):
+            if rel.endswith(_FILE_SUFFIXES):
                 expected.add(rel)
-            else:  # a ROS 2 bag folder
+            else:  # a ROS 2 bag folder: any storage a format's folder may hold
                 name = PurePosixPath(rel).name
-                expected.update({f"{rel}/metadata.yaml", f"{rel}/{name}.db3",
-                                 f"{rel}/{name}.mcap"})
+                expected.update(f"{rel}/{f}" for fmt in recording_formats.FORMATS.values()
+                                for f in fmt.folder_files(name))
     out = []
     for path in sorted(p for p in folder.rglob("*") if p.is_file() or p.is_symlink()):
         rel = path.relative_to(folder).as_posix()

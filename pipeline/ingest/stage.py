@@ -16,7 +16,6 @@ plausibility`) is quarantined with its reason; when the quarantined share exceed
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
@@ -34,9 +33,10 @@ from pipeline.core import kinematics as kin
 from pipeline.core import schema
 from pipeline.core.atomic import atomic_dir, atomic_write_text
 from pipeline.core.compute import parallel_backend, worker_path
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import stage_sections
 from pipeline.core.readonly import assert_unchanged, inventory, read_only
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.stream import ParquetStream, iter_groups
 from pipeline.core.tasks import TASKS
 from pipeline.ingest import recording
@@ -273,12 +273,8 @@ def _summary(values: list[float]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline ingest", description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv)
-    params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, SECTIONS), __doc__)
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     cfg: IngestParams = params.ingest
     raw, out = paths["recordings"], paths["interim"]
     started = time.perf_counter()

@@ -1,7 +1,8 @@
 """The runtime contract that leaves the project: what the controller runs.
 
 runtime (networks → DMP → trajectory, anthropometry adaptation), envelope (the safety checks
-frozen with it), artifact (the ``data/planner/`` format, manifest and checked loader). Imports
+frozen with it), outputs (what a plan call returns: `PlanOutputs`), artifact (the
+``data/planner/`` format, manifest and checked loader). Imports
 `pipeline.core` only; every stage that plans (train, evaluate, export) imports it.
 """
 
@@ -9,5 +10,6 @@ __all__ = [
     "artifact",
     "envelope",
     "errors",
+    "outputs",
     "runtime",
 ]

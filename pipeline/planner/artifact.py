@@ -23,9 +23,11 @@ from pipeline.planner.description import ARRAYS_FILE, MANIFEST_FILE, SCHEMA_VERS
 from pipeline.planner.envelope import CONTEXT_WIDTH, describe_status, status_reasons
 from pipeline.planner.errors import PlannerArtifactError, PlannerRefusal
 from pipeline.planner.native import NativePlanner
+from pipeline.planner.outputs import PlanOutputs
 
 __all__ = ["ARRAYS_FILE", "MANIFEST_FILE", "SCHEMA_VERSION", "SUMS_FILE", "FrozenPlanner",
-           "Plan", "example_request", "load_planner", "read_manifest", "sha256_file"]
+           "Plan", "PlanOutputs", "example_request", "load_planner", "read_manifest",
+           "sha256_file"]
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -64,7 +66,7 @@ class Plan:
 
 class FrozenPlanner:
     """A verified `data/planner/`: ``plan(...)`` raises `PlannerRefusal` on refusal; calling
-    it returns the runtime's raw (q, qd, n_valid, status) numpy arrays."""
+    it returns the runtime's raw `PlanOutputs` (q, qd, n_valid, status) numpy arrays."""
 
     def __init__(self, artifact_dir: Path | str) -> None:
         self.artifact_dir = Path(artifact_dir)
@@ -80,7 +82,7 @@ class FrozenPlanner:
             return self.subtasks.index(subtask)
         return int(subtask)
 
-    def __call__(self, *inputs: Any) -> tuple[np.ndarray, ...]:
+    def __call__(self, *inputs: Any) -> PlanOutputs[np.ndarray]:
         """The runtime's raw call on (index, context, arm_lengths, q_start, qd_start) arrays or
         tensors (row-major; float64 and int64 only: anything else raises)."""
         if len(inputs) != 5:
@@ -103,7 +105,8 @@ class FrozenPlanner:
         q0 = np.atleast_2d(np.asarray(q_start, dtype=float))
         qd0 = (np.zeros_like(q0) if qd_start is None
                else np.atleast_2d(np.asarray(qd_start, dtype=float)))
-        q, qd, n_valid, status = self.native.plan_batch(index, ctx, arm, q0, qd0)
+        out = self.native.plan_batch(index, ctx, arm, q0, qd0)
+        status = out.status
         if np.any(status != 0):
             reasons = [status_reasons(int(c)) for c in status]
             bad = np.flatnonzero(status)
@@ -112,7 +115,8 @@ class FrozenPlanner:
             raise PlannerRefusal(
                 f"{self.artifact_dir}: planner refused {len(bad)} of {len(status)} requests:\n  "
                 + "\n  ".join(lines), status, reasons)
-        return Plan(t=np.arange(q.shape[1]) * self.dt, q=q, qd=qd, n_valid=n_valid)
+        return Plan(t=np.arange(out.q.shape[1]) * self.dt, q=out.q, qd=out.qd,
+                    n_valid=out.n_valid)
 
 
 def load_planner(artifact_dir: Path | str) -> FrozenPlanner:

@@ -43,6 +43,7 @@ from torch import nn
 
 from pipeline.core.dynamics import inverse_dynamics_torch, link_components_torch
 from pipeline.core.kinematics import JOINTS
+from pipeline.planner.outputs import PlanOutputs
 from pipeline.planner.runtime import CONTEXT_SIZE
 
 CONTEXT_WIDTH = CONTEXT_SIZE  # planner context (B, 6): one task's object positions, zero-padded
@@ -171,10 +172,11 @@ class Envelope:
     qd_max: np.ndarray
     qdd_max: np.ndarray
     torque_max: np.ndarray
-    end_speed: float = 0.01
-    start_tolerance: float = 1e-9
-    body_mass_kg: float = 75.0
-    tolerance: float = 1e-9
+    # No defaults: each comes from params (limits, executability) through `build_envelope`.
+    end_speed: float
+    start_tolerance: float
+    body_mass_kg: float
+    tolerance: float
 
     @property
     def n_subtasks(self) -> int:
@@ -281,12 +283,13 @@ def build_envelope(
     velocity_rad_s: np.ndarray,
     workspace_margin_m: float,
     max_start_deviation_rad: float,
-    tolerance: float = 1e-9,
-    acceleration_rad_s2: np.ndarray | None = None,
-    torque_nm: np.ndarray | None = None,
-    end_speed_rad_s: float = 0.01,
-    start_tolerance: float = 1e-9,
-    body_mass_kg: float = 75.0,
+    *,
+    tolerance: float,
+    acceleration_rad_s2: np.ndarray | None,
+    torque_nm: np.ndarray | None,
+    end_speed_rad_s: float,
+    start_tolerance: float,
+    body_mass_kg: float,
 ) -> Envelope:
     """The envelope from the training data and the limits.
 
@@ -348,8 +351,8 @@ class SafePlanner(nn.Module):
     """The planner behind its safety envelope; exported as one graph.
 
     forward(subtask_index (B,) int64, context (B, 6) float64, arm_lengths (B, 2) float64,
-    q_start (B, 5) float64, qd_start (B, 5) float64) -> q (B, T, 5) [rad], qd (B, T, 5) [rad/s],
-    n_valid (B,) int64, status (B,) int64 (see the module docstring for its layout). Rows with
+    q_start (B, 5) float64, qd_start (B, 5) float64) -> `PlanOutputs`: q (B, T, 5) [rad], qd
+    (B, T, 5) [rad/s], n_valid (B,) int64, status (B,) int64 (see the module docstring). Rows with
     status != 0 have q = qd = NaN and n_valid = 0. q and qd are row-major (contiguous).
 
     The wrapped planner only ever sees sanitised inputs (a clamped index, finite numbers), so an
@@ -397,7 +400,7 @@ class SafePlanner(nn.Module):
         arm_lengths: torch.Tensor,
         q_start: torch.Tensor,
         qd_start: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> PlanOutputs[torch.Tensor]:
         finite_ctx = torch.isfinite(context)
         finite_arm = torch.isfinite(arm_lengths)
         finite_q0 = torch.isfinite(q_start)
@@ -484,7 +487,7 @@ class SafePlanner(nn.Module):
         q_out = torch.where(ok[:, None, None], q_out, float("nan")).contiguous()
         qd_out = torch.where(ok[:, None, None], qd_out, float("nan")).contiguous()
         n_valid = torch.where(ok, n_valid, 0).to(torch.int64)
-        return q_out, qd_out, n_valid, status
+        return PlanOutputs(q=q_out, qd=qd_out, n_valid=n_valid, status=status)
 
 
 def rest_postures(rest_q: np.ndarray, arms: np.ndarray) -> np.ndarray:

@@ -64,10 +64,11 @@ class ExecutabilityLimits:
     q_high: np.ndarray
     qd_max: np.ndarray
     torque_peak: np.ndarray
-    end_speed: float = 0.01
-    start_tolerance: float = 1e-6
-    limit_tolerance: float = 1e-9
-    qdd_max: np.ndarray | None = None
+    # No defaults: `limits_from_params` fills them from params (limits, executability).
+    end_speed: float
+    start_tolerance: float
+    limit_tolerance: float
+    qdd_max: np.ndarray | None
 
 
 @dataclass(frozen=True, eq=False)

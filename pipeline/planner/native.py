@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.planner.errors import PlannerArtifactError
+from pipeline.planner.outputs import PlanOutputs
 
 REPO = Path(__file__).resolve().parents[2]
 CONTROLLER = REPO / "controller"
@@ -137,8 +138,8 @@ def _rows(x: np.ndarray | list, dtype: type, tail: tuple[int, ...], name: str) -
 class NativePlanner:
     """A description in `directory`, verified and loaded by the C++ runtime.
 
-    `plan_batch` returns (q, qd (B, T, 5), n_valid (B,), status (B,)) exactly as the controller
-    gets them (refused rows NaN with n_valid 0).
+    `plan_batch` returns `PlanOutputs` (q, qd (B, T, 5), n_valid (B,), status (B,)) exactly as
+    the controller gets them (refused rows NaN with n_valid 0).
     """
 
     def __init__(self, directory: Path | str) -> None:
@@ -174,7 +175,7 @@ class NativePlanner:
 
     def plan_batch(self, subtask_index: np.ndarray, context: np.ndarray,
                    arm_lengths: np.ndarray, q_start: np.ndarray, qd_start: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                   ) -> PlanOutputs[np.ndarray]:
         """Plan B requests (row-major inputs as in docs/artifact.md "Inputs")."""
         if not getattr(self, "_handle", None):
             raise PlannerArtifactError("the planner is closed")
@@ -209,7 +210,7 @@ class NativePlanner:
                                        ptr(n_valid, i64), ptr(status, i64))
         if code != 0:
             raise PlannerArtifactError(f"exo_plan_batch: {STATUS_NAMES.get(code, code)}")
-        return q, qd, n_valid, status
+        return PlanOutputs(q=q, qd=qd, n_valid=n_valid, status=status)
 
     def describe_status(self, status: int) -> str:
         """One line naming the reasons, the joint and the sample of a status word."""

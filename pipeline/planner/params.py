@@ -47,7 +47,7 @@ class AdaptationParams(Section):
 
 
 class TimeScaleParams(Section):
-    """`pipeline.planner.time_scale`: slow a subtask down just enough for the NESM's velocity
+    """`pipeline.train.time_scale`: slow a subtask down just enough for the NESM's velocity
     and acceleration limits, calibrated by `train` on its training positions × the GCA arms."""
 
     enabled: bool = True

@@ -78,7 +78,6 @@ from pipeline.core.targets import Geometry, fixed_orientation, wrist_target_map
 from pipeline.core.tasks import OBJECTS, SUBTASK_IDS, SUBTASKS, TASKS
 from pipeline.planner.adaptation import range_scale, reach_status, swivel_search
 from pipeline.planner.errors import PlannerError
-from pipeline.planner.time_scale import scaled_taus
 
 CONTEXT_SIZE = 6
 DTYPE = torch.float64
@@ -88,7 +87,7 @@ _BASE_ROWS = 3
 MODES = ("swivel", "output", "input")
 # networks.pt: the rest posture (5,) [rad] train took (`rest_posture_from_params`).
 REST_KEY = "rest_posture_rad"
-# networks.pt: {subtask: c >= 1}, the subtask runs c times slower (pipeline.planner.time_scale)
+# networks.pt: {subtask: c >= 1}, the subtask runs c times slower (pipeline.train.time_scale)
 TIME_SCALE_KEY = "time_scale"
 
 
@@ -451,7 +450,7 @@ class Planner(torch.nn.Module):
         """λ (5, B, 1) that keeps a replan's velocities inside `velocity_limits`: for rows that
         start moving (any qd_start ≠ 0), the largest λ ∈ [0, 1] with |base′ + λ forcing′| ≤
         v_max τ at every planned sample (normalised time: q′ = τ q̇); 1 for plans from rest,
-        which the time scale keeps inside (`pipeline.planner.time_scale`)."""
+        which the time scale keeps inside (`pipeline.train.time_scale`)."""
         vmax = self.velocity_limits[:, None, None] * self.tau[idx][None, :, None]  # (5, B, 1)
         room = torch.where(force_v > 0, vmax - base_v, -vmax - base_v)
         ratio = torch.where((force_v != 0) & planned, room / force_v, math.inf)
@@ -778,7 +777,7 @@ def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Ma
         (a plan from a moving state; plans from rest are kept inside them by `time_scale`);
         None: unbounded
     time_scale : {subtask: c ≥ 1}: the subtask's DMP runs over c·τ instead of its demonstrated
-        τ, the same path with speeds / c and accelerations / c² (`pipeline.planner.time_scale`,
+        τ, the same path with speeds / c and accelerations / c² (`pipeline.train.time_scale`,
         calibrated by `train` and stored in `networks.pt`); None: the demonstrated durations
     """
     if networks.get("format") != NETWORKS_FORMAT:
@@ -1088,3 +1087,14 @@ def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
                          velocity_rad_s=params.limits.velocity_deg_s.as_array_rad(),
                          time_scale=networks.get(TIME_SCALE_KEY) if tp.time_scale.enabled
                          else None)
+
+
+def scaled_taus(taus: Sequence[float], subtasks: Sequence[str],
+                time_scale: Mapping[str, float] | None) -> list[float]:
+    """τ_k · c_k for each subtask (c = 1 where `time_scale` has none)."""
+    if time_scale is None:
+        return [float(t) for t in taus]
+    bad = {s: c for s, c in time_scale.items() if not (np.isfinite(c) and 1.0 <= c <= 10.0)}
+    if bad:
+        raise PlannerError(f"networks: time_scale must be in [1, 10], got {bad}")
+    return [float(t) * float(time_scale.get(s, 1.0)) for t, s in zip(taus, subtasks, strict=True)]

@@ -11,7 +11,6 @@ all (`pipeline.core.atomic`).
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from pathlib import Path
@@ -24,9 +23,10 @@ from joblib import Parallel, delayed
 from pipeline.core.atomic import atomic_dir
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.kinematics import JOINTS
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import stage_sections
 from pipeline.core.schema import EVENTS, SchemaError, check_table
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.tasks import TASKS
 from pipeline.segment import boundaries as sg
 from pipeline.segment.errors import SegmentInputError
@@ -139,12 +139,8 @@ def _agreement(all_rows: pd.DataFrame) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline segment", description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv)
-    params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, SECTIONS), __doc__)
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     p = params.segment
     cfg = p.settings()
     joints = list(JOINTS)

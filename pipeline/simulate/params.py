@@ -10,19 +10,20 @@ in `workspace.distance_m`, azimuth (about z, from +x towards +y) in `workspace.a
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
-from pipeline.core.params import Section
+from pipeline.core import recording_formats
+from pipeline.core.params import RosTopics, Section
 
 
-class SimTopics(Section):
-    joint_states: str = "/nesm/joint_states"
-    events: str = "/nesm/events"
-    object_pose: str = "/optitrack/{object}/pose"
-    imu_forearm: str = "/imu/forearm"
-    imu_hand: str = "/imu/hand"
+def _written_format(name: str) -> str:
+    """`name` if `simulate` can write that NESM log format (`core.recording_formats`)."""
+    if name not in recording_formats.written_names():
+        raise ValueError(f"unknown NESM log format {name!r} (simulate writes: "
+                         f"{', '.join(recording_formats.written_names())})")
+    return name
 
 
 class Motor(Section):
@@ -96,13 +97,13 @@ class Imu(Section):
 
 class SimParams(Section):
     n_jobs: int = Field(default=2, ge=1, le=64)
-    # NESM log format of trial i: formats[i % len(formats)]
-    formats: tuple[Literal["ros1", "ros2_sqlite3", "ros2_mcap"], ...] = Field(
-        default=("ros1", "ros2_sqlite3", "ros2_mcap"), min_length=1)
+    # NESM log format of trial i: formats[i % len(formats)] (names: core.recording_formats)
+    formats: tuple[Annotated[str, AfterValidator(_written_format)], ...] = Field(
+        default=recording_formats.written_names(), min_length=1)
     truth_rate_hz: float = Field(gt=10.0, le=1000.0)
     nesm_epoch_s: int = Field(ge=0)  # NESM clock of the first trial's start (Unix s)
     trial_spacing_s: int = Field(ge=60)  # NESM clock between trial starts
-    topics: SimTopics
+    topics: RosTopics
     motor: Motor
     timing: Timing
     nesm: Nesm

@@ -10,7 +10,6 @@ folder of real recordings, that folder is guarded read-only for the whole run
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from collections import Counter
@@ -23,12 +22,15 @@ import pandas as pd
 from joblib import Parallel, delayed
 
 from pipeline.core import kinematics as kin
+from pipeline.core import recording_formats
 from pipeline.core.atomic import atomic_dir, atomic_write_text
 from pipeline.core.compute import parallel_backend, worker_path
 from pipeline.core.errors import ParamsError
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import Params, load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import Params, stage_sections
 from pipeline.core.readonly import read_only
+from pipeline.core.schema import MANIFEST
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.stream import ParquetStream
 from pipeline.simulate import preflight
 from pipeline.simulate import scene as sc
@@ -47,17 +49,7 @@ PARAMS = ("seed", "subject", "limits", "sim", "protocol", "rerun", "compute", "p
 log = logging.getLogger(f"pipeline.{STAGE}")
 
 TRUTH_TABLES = ("joints", "boundaries", "clock", "objects")  # <paths.sim>/truth/<table>.parquet
-MANIFEST_COLUMNS = [
-    "trial_id",
-    "subject_id",
-    "upper_arm_m",
-    "forearm_m",
-    "task",
-    "position_index",
-    "repetition",
-    "nesm_path",
-    "imu_path",
-]
+MANIFEST_COLUMNS = list(MANIFEST)  # the contract's columns, in its order (trials.csv's header)
 
 
 def subject_ids(subject_id: str, n: int) -> list[str]:
@@ -84,7 +76,7 @@ def trial_specs(params: Params, positions: pd.DataFrame) -> tuple[list[TrialSpec
                     pos = int(row["position_index"])
                     trial_id = f"{prefix}{task}-p{pos:02d}-r{rep}"
                     fmt = sim.formats[index % len(sim.formats)]
-                    nesm_path = f"nesm/{trial_id}.bag" if fmt == "ros1" else f"nesm/{trial_id}"
+                    nesm_path = f"nesm/{recording_formats.get(fmt).log_name(trial_id)}"
                     specs.append(
                         TrialSpec(
                             trial_id=trial_id,
@@ -110,7 +102,7 @@ def trial_specs(params: Params, positions: pd.DataFrame) -> tuple[list[TrialSpec
                             pos,
                             rep,
                             nesm_path,
-                            f"imu/{trial_id}.mcap",
+                            f"imu/{trial_id}{recording_formats.IMU_SUFFIX}",
                         )
                     )
                     index += 1
@@ -249,13 +241,9 @@ def workspace_summary(params: Params, feasibility: sc.OrientationFeasibility | N
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline simulate", description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv)
-    params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, SECTIONS), __doc__)
     check_workspace_within_reach(params)
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     final: Path = paths["sim"]
 
     feasibility = workspace_feasibility(params)

@@ -4,8 +4,10 @@ The writers take plain numpy arrays (one row per message, times as int64 ns) and
 what is dropped, duplicated or jittered is decided by the caller (`pipeline.simulate`). They write
 exactly what a real rig writes, so the ingest readers cannot tell the simulator from the lab:
 
-* NESM log, one of
-  - ``"ros1"``: a ROS 1 ``.bag`` (rosbags.rosbag1, ROS 1 Noetic message definitions),
+* NESM log, one of the formats of `pipeline.core.recording_formats` (written by its fields:
+  ROS 1 with rosbags.rosbag1 and the Noetic message definitions, ROS 2 with rosbags.rosbag2 and
+  the entry's storage plugin):
+  - ``"ros1"``: a ROS 1 ``.bag``,
   - ``"ros2_sqlite3"``: a ROS 2 bag directory with sqlite3 storage (``metadata.yaml`` + ``.db3``),
   - ``"ros2_mcap"``: a ROS 2 bag directory with MCAP storage (``metadata.yaml`` + ``.mcap``),
   carrying ``sensor_msgs/msg/JointState``, ``std_msgs/msg/String`` events and one
@@ -38,11 +40,12 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Rosbag2Writer
 from rosbags.typesys import Stores, get_typestore
 
+from pipeline.core import recording_formats
 from pipeline.core.sqlite_uri import uri_unsafe_chars
 from pipeline.simulate.errors import WriteError
 
-NesmFormat = Literal["ros1", "ros2_sqlite3", "ros2_mcap"]
-NESM_FORMATS: tuple[NesmFormat, ...] = ("ros1", "ros2_sqlite3", "ros2_mcap")
+NesmFormat = str  # a name of `pipeline.core.recording_formats.FORMATS` with `written`
+NESM_FORMATS: tuple[NesmFormat, ...] = recording_formats.written_names()
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 STRING = "std_msgs/msg/String"
@@ -363,7 +366,7 @@ def write_nesm_log(path: Path | str, log: NesmLog, fmt: NesmFormat, topics: Topi
     log
         Joint states, events and object poses; times int64 ns.
     fmt
-        ``"ros1"``, ``"ros2_sqlite3"`` or ``"ros2_mcap"``.
+        One of `NESM_FORMATS` (``"ros1"``, ``"ros2_sqlite3"``, ``"ros2_mcap"``).
     topics
         Topic names.
 
@@ -373,23 +376,24 @@ def write_nesm_log(path: Path | str, log: NesmLog, fmt: NesmFormat, topics: Topi
         Unknown format, the target exists, or inconsistent/non-finite input arrays.
     """
     path = Path(path)
-    if fmt not in NESM_FORMATS:
-        raise WriteError(f"{path}: unknown NESM log format {fmt!r} (known: {NESM_FORMATS})")
+    known = recording_formats.written_names()  # read at call time: the table decides
+    if fmt not in known:
+        raise WriteError(f"{path}: unknown NESM log format {fmt!r} (known: {known})")
     if path.exists():
         raise WriteError(f"{path}: exists already; writers never overwrite a recording")
     _validate_nesm(path, log)
+    spec = recording_formats.get(fmt)
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        if fmt == "ros1":
+        if spec.ros == 1:
             _write_ros1(path, log, topics)
-        elif fmt == "ros2_sqlite3" and uri_unsafe_chars(os.path.realpath(path.parent)):
+        elif spec.sqlite and uri_unsafe_chars(os.path.realpath(path.parent)):
             # rosbags' SQLite URI is unescaped: a '#' in the folder would write elsewhere.
             with tempfile.TemporaryDirectory(prefix="exo-lbd-bag-") as tmp:
-                _write_ros2(Path(tmp) / path.name, log, topics, StoragePlugin.SQLITE3)
+                _write_ros2(Path(tmp) / path.name, log, topics, StoragePlugin[spec.storage])
                 shutil.move(str(Path(tmp) / path.name), path)
         else:
-            plugin = StoragePlugin.SQLITE3 if fmt == "ros2_sqlite3" else StoragePlugin.MCAP
-            _write_ros2(path, log, topics, plugin)
+            _write_ros2(path, log, topics, StoragePlugin[spec.storage])
     except WriteError:
         raise
     except Exception as exc:  # leave no half-written recording behind

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from pipeline.core.params import Section
+from pipeline.core.params import Section, matching_name, unique_names
 
 NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
 
@@ -34,9 +34,7 @@ class Figure(Section):
     @field_validator("name")
     @classmethod
     def _name(cls, v: str) -> str:
-        if not NAME.match(v):
-            raise ValueError(f"name {v!r} must match {NAME.pattern}")
-        return v
+        return matching_name(v, NAME, "name")
 
 
 class SummaryParams(Section):
@@ -45,11 +43,7 @@ class SummaryParams(Section):
     @field_validator("figures")
     @classmethod
     def _unique(cls, v: list[Figure]) -> list[Figure]:
-        names = [f.name for f in v]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"duplicate figure names {dup}")
-        return v
+        return unique_names(v, "figure")
 
 
 SECTIONS = {"summary": SummaryParams}

@@ -7,7 +7,6 @@ column each in `dvc exp show`), then ``targets`` with every figure's target and 
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from typing import Any
@@ -15,9 +14,9 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from pipeline.core.logs import setup_stage_logging
-from pipeline.core.params import load_params, stage_sections
+from pipeline.core.params import stage_sections
 from pipeline.core.schema import read_json_object
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.viz import close_recording, open_recording
 from pipeline.summarize.errors import SummaryInputError
 from pipeline.summarize.headline import flat, headline
@@ -31,12 +30,8 @@ log = logging.getLogger(f"pipeline.{STAGE}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"python -m pipeline {STAGE}", description=__doc__)
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv or [])
-    params = load_params(args.params, stage_sections(PARAMS, SECTIONS))  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, SECTIONS), __doc__)
     reports = params.paths["reports"]
-    setup_stage_logging(STAGE, reports / "logs")
     figures = params.summary.figures
     # First and last lines bound the stage's time (benchmarks/bench_pipeline.py).
     log.info("summarising %d headline figures from %s", len(figures), reports)

@@ -20,7 +20,7 @@ never executed.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
@@ -133,14 +133,3 @@ def interior_positions(positions: pd.DataFrame, columns: Sequence[str], n_per_ta
     if not frames:
         return positions.iloc[:0][["task", "position_index", *columns]]
     return pd.concat(frames, ignore_index=True)
-
-
-def scaled_taus(taus: Sequence[float], subtasks: Sequence[str],
-                time_scale: Mapping[str, float] | None) -> list[float]:
-    """τ_k · c_k for each subtask (c = 1 where `time_scale` has none)."""
-    if time_scale is None:
-        return [float(t) for t in taus]
-    bad = {s: c for s, c in time_scale.items() if not (np.isfinite(c) and 1.0 <= c <= 10.0)}
-    if bad:
-        raise PlannerError(f"networks: time_scale must be in [1, 10], got {bad}")
-    return [float(t) * float(time_scale.get(s, 1.0)) for t, s in zip(taus, subtasks, strict=True)]

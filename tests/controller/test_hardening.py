@@ -26,7 +26,10 @@ def _example_args(package: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def sanitized() -> Path:
-    return build_controller(BUILD.with_name("controller-sanitize"), sanitize=True)
+    # Only what the test runs: the shared library and the examples would compile the runtime's
+    # sources again under the sanitizers for nothing.
+    return build_controller(BUILD.with_name("controller-sanitize"), sanitize=True,
+                            targets=("exo_plan", "exo_planner_checks"))
 
 
 def test_sanitized_runtime_plans_fuzzes_and_verifies(sanitized: Path, package: Path,

@@ -29,6 +29,9 @@ from tests.helpers.export_root import fake_networks
 from tests.helpers.repo import ROOT
 from tests.helpers.train_data import SCENE, make_dataset
 
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("native-adaptation")
+
 # The runtime's sources with the runtime's flags; the driver (JSON in and out, nlohmann's
 # templates: most of the compile time) unoptimised, it only times and prints them.
 RUNTIME = [ROOT / "controller/src/adaptation.cpp", ROOT / "controller/src/kinematics.cpp"]

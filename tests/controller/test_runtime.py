@@ -124,15 +124,16 @@ def test_binding_plans_as_the_pipeline_planner(package: Path) -> None:
 def test_held_samples_and_refused_rows(package: Path) -> None:
     frozen = artifact.load_planner(package)
     ex = frozen.manifest["example_request"]
-    q, qd, n_valid, status = frozen(*(np.asarray([ex[k]]) for k in (
+    out = frozen(*(np.asarray([ex[k]]) for k in (
         "subtask_index", "context", "arm_lengths", "q_start", "qd_start")))
+    q, qd, n_valid, status = out.q, out.qd, out.n_valid, out.status
     n = int(n_valid[0])
     assert status[0] == 0 and 0 < n <= q.shape[1]
     assert (q[0, n:] == q[0, n - 1]).all() and (qd[0, n:] == 0).all()
     bad = np.asarray([ex["arm_lengths"]]) + [[1.0, 0.0]]
-    q, qd, n_valid, status = frozen(np.asarray([ex["subtask_index"]]),
-                                    np.asarray([ex["context"]]), bad,
-                                    np.asarray([ex["q_start"]]), np.asarray([ex["qd_start"]]))
+    out = frozen(np.asarray([ex["subtask_index"]]), np.asarray([ex["context"]]), bad,
+                 np.asarray([ex["q_start"]]), np.asarray([ex["qd_start"]]))
+    q, qd, n_valid, status = out.q, out.qd, out.n_valid, out.status
     assert "arm_length_out_of_range" in decode_status(int(status[0])).reasons
     assert np.isnan(q).all() and np.isnan(qd).all() and n_valid[0] == 0
     with pytest.raises(artifact.PlannerRefusal, match="arm_length_out_of_range"):

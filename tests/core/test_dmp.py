@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -14,8 +15,15 @@ from hypothesis.extra.numpy import arrays
 from scipy.special import erf
 
 from pipeline.core import dmp
+from pipeline.core.params import load_params
+from pipeline.fit import subtask as fitting
+from pipeline.fit.params import FitParams
+from tests.helpers.repo import ROOT
 
 C = dmp.DMPConstants()
+# The fit's settings as the pipeline runs it (params.yaml: fit), never a second copy of them.
+FIT = load_params(ROOT / "params.yaml", {"fit": FitParams}).fit
+FIT_SETTINGS = dict(mode_threshold=FIT.mode_threshold, grid_samples=FIT.grid_samples)
 QUANTUM = 2 * np.pi / 2**14
 
 
@@ -214,8 +222,9 @@ def test_reconstruction_of_a_noisy_reach_below_a_fifth_of_a_degree():
     t = np.arange(0, 1.3 + 1e-9, 0.01)
     q_true = -0.2 + 1.0 * min_jerk(t / 1.3)
     q = np.round((q_true + rng.normal(0, 1e-4, len(t))) / QUANTUM) * QUANTUM
-    demo = dmp.prepare_demo(t, q[:, None])
-    fit = dmp.fit_subtask([demo], 20, C, dmp.AllocationSettings(), dmp.CriticalSettings())
+    demo = fitting.prepare_demo(t, q[:, None])
+    fit = fitting.fit_subtask([demo], 20, C, FIT.allocation_settings(), FIT.critical_settings(),
+                              **FIT_SETTINGS)
     assert fit.modes == ("goal",)
     assert np.degrees(fit.rmse[0, 0]) < 0.2
 
@@ -283,7 +292,7 @@ def test_goal_near_start_is_bounded_in_amplitude_mode():
     basis = dmp.uniform_basis(15, C)
     goal_w, amp_w = [], []
     for eps in (1e-1, 1e-2, 1e-3, 1e-4):
-        demo = dmp.prepare_demo(t, _out_and_back(eps, t)[:, None])
+        demo = fitting.prepare_demo(t, _out_and_back(eps, t)[:, None])
         mode, amplitude = dmp.select_mode(demo.q0, demo.g, np.ptp(demo.qs, axis=1))
         assert mode == "amplitude"
         for m, store in (("goal", goal_w), ("amplitude", amp_w)):
@@ -298,9 +307,10 @@ def test_amplitude_mode_does_not_mirror_when_the_goal_crosses_the_start():
     # Regression: a demonstration that goes out by +0.5 rad and comes back just above its start;
     # planning to a goal just *below* the start must still go out in the + direction.
     t = np.arange(0, 1.2 + 1e-9, 0.01)
-    demo = dmp.prepare_demo(t, _out_and_back(0.02, t)[:, None])
-    fits = {m: dmp.fit_subtask([demo], 20, C, dmp.AllocationSettings(), dmp.CriticalSettings(),
-                               mode_threshold=thr)
+    demo = fitting.prepare_demo(t, _out_and_back(0.02, t)[:, None])
+    fits = {m: fitting.fit_subtask([demo], 20, C, FIT.allocation_settings(),
+                                   FIT.critical_settings(), mode_threshold=thr,
+                                   grid_samples=FIT.grid_samples)
             for m, thr in (("goal", 0.0), ("amplitude", 0.2))}
     assert fits["amplitude"].modes == ("amplitude",) and fits["goal"].modes == ("goal",)
     s = np.linspace(0, 1, 501)
@@ -351,9 +361,9 @@ def test_uniform_reproduction_matches_movement_primitives():
     _, y_peer = peer.open_loop()
     y_peer = y_peer[: len(t), 0]
 
-    demo = dmp.prepare_demo(t, demo_q[:, None])
-    uniform = dmp.AllocationSettings(method="uniform", uniform_overlap=0.1)
-    fit = dmp.fit_subtask([demo], n, C, uniform, dmp.CriticalSettings())
+    demo = fitting.prepare_demo(t, demo_q[:, None])
+    uniform = dataclasses.replace(FIT.allocation_settings("uniform"), uniform_overlap=0.1)
+    fit = fitting.fit_subtask([demo], n, C, uniform, FIT.critical_settings(), **FIT_SETTINGS)
     maps = dmp.linear_rollout_maps(fit.basis, demo.s)
     ours, _ = dmp.apply_rollout(maps, fit.q0[0], fit.g[0], fit.scale[0][:, None] * fit.weights[0],
                                 tau)

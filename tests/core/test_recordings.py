@@ -1,6 +1,6 @@
 """Recordings a person can read: the blueprint checker, the URDF arm, the shared palette.
 
-`pipeline.core.viewcheck` reads a recording back through Rerun's own reader and lists every view
+`pipeline.viewcheck` reads a recording back through Rerun's own reader and lists every view
 that would open empty; these tests build small recordings that open on content and ones that do
 not, and check that it tells them apart. The URDF arm (`viz.Arm`) is driven by the transforms
 Rerun computes from the shipped URDF: composed, they must put the elbow, wrist and hand where our
@@ -18,8 +18,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
+from pipeline import viewcheck, viz
 from pipeline.core import kinematics as kin
-from pipeline.core import viewcheck, viz
 from tests.helpers.rrd import assert_opens_on_content, driven_arms
 
 

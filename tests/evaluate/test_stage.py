@@ -15,6 +15,7 @@ import yaml
 from pipeline.core import dmp
 from pipeline.core import kinematics as kin
 from pipeline.core.tasks import SUBTASKS, TASKS
+from pipeline.evaluate import methods
 from pipeline.planner.runtime import NETWORKS_FORMAT
 from pipeline.simulate import scene as sc
 from pipeline.simulate.params import ProtocolParams
@@ -135,7 +136,6 @@ def _run_evaluate(tmp_path_factory, spy: bool):
     _write_upstream(root, raw)
     mp = pytest.MonkeyPatch()
     mp.chdir(root)
-    from pipeline.evaluate import baselines as bl
     from pipeline.evaluate import indices as mt
     from pipeline.evaluate import stage as evaluate
 
@@ -154,7 +154,7 @@ def _run_evaluate(tmp_path_factory, spy: bool):
 
     if spy:
         spy_on(evaluate, "dmp_subtask_planner", "dmp", 1)
-        spy_on(bl, "subtask_planner", "baseline", 1)
+        spy_on(methods, "subtask_planner", "baseline", 1)
         spy_on(mt, "score_task", "scoring", 1)
     try:
         assert evaluate.main([]) == 0
@@ -175,7 +175,7 @@ def test_every_planner_and_the_scoring_get_one_target(spied):
     assert set(first_ca) == {"drink", "pour", "shap"}
     for task, ident in first_ca.items():
         users = {who for who, t, i, _ in seen if t == task and i == ident}
-        assert {"dmp", "ik_jacobian", "ik_swivel", "scoring"} <= users, (task, users)
+        assert {*methods.names(), "scoring"} <= users, (task, users)
     # Every Targets object that was scored was also given to a planner.
     planned = {i for who, _, i, _ in seen if who != "scoring"}
     assert {i for who, _, i, _ in seen if who == "scoring"} <= planned
@@ -194,10 +194,10 @@ def test_writes_every_output(evaluated):
 def test_metrics_agree_with_the_per_position_table(evaluated):
     summary = json.loads((evaluated / "reports/evaluation.json").read_text())
     table = pd.read_csv(evaluated / "reports/eval_positions.csv")
-    assert set(table["method"]) == {"dmp", "ik_jacobian", "ik_swivel"}
+    assert set(table["method"]) == set(methods.names())
     assert set(table["subtask"]) == {"1-1", "2-1", "2-2", "3-1", "3-2"}
     for task_id, n in (("drink", 8), ("pour", 5), ("shap", 6)):
-        for method in ("dmp", "ik_jacobian", "ik_swivel"):
+        for method in methods.names():
             rows = table[(table["task"] == task_id) & (table["method"] == method)]
             trials = rows.drop_duplicates("position_index")
             assert len(trials) == n
@@ -252,7 +252,8 @@ def test_calibrations_come_from_the_demonstrations(evaluated):
 
 def test_statistics_are_bonferroni_corrected(evaluated):
     stats = pd.read_csv(evaluated / "reports/evaluate_stats.csv")
-    assert len(stats) == 5 * 3 * 2 + 3 * 2
+    # DMP vs each baseline: 5 scored subtasks x 3 indices, and 3 tasks' success
+    assert len(stats) == (5 * 3 + 3) * len(methods.baseline_names())
     np.testing.assert_allclose(stats["threshold"], 0.05 / len(stats))
     assert ((stats["p_value"] < stats["threshold"]) == stats["significant"]).all()
 
@@ -296,10 +297,9 @@ def test_recording_shows_one_case_per_tab_with_an_arm_per_method(evaluated):
     blueprint = assert_opens_on_content(rrd)
     arms = driven_arms(rrd)
     cases = {a.split("/")[2] for a in arms}  # /cases/<case>/<method>/arm
-    assert cases and len(arms) == 3 * len(cases)
+    assert cases and len(arms) == len(methods.names()) * len(cases)
     for case in cases:
-        assert {a.split("/")[3] for a in arms if a.split("/")[2] == case} == {
-            "dmp", "ik_jacobian", "ik_swivel"}
+        assert {a.split("/")[3] for a in arms if a.split("/")[2] == case} == set(methods.names())
     names = [v.name for v in blueprint.views.values() if v.kind == "TimeSeries"]
     assert all(n.endswith("[deg]") for n in names), names
 
@@ -309,7 +309,7 @@ def test_reports_executability_readings_adaptation_and_feasibility(evaluated):
     table = pd.read_csv(evaluated / "reports/eval_positions.csv")
     from pipeline.evaluate.indices import READINGS
 
-    for method in ("dmp", "ik_jacobian", "ik_swivel"):
+    for method in methods.names():
         assert 0.0 <= summary["ca_executable_rate"][method] <= 100.0
         assert set(summary["ca_success_by_reading"][method]) == {r.name for r in READINGS}
         assert summary["ca_success_by_reading"][method]["primary"] == \

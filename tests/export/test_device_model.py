@@ -88,7 +88,7 @@ def test_one_link_mass_changes_scoreboard_description_and_runtime(tmp_path: Path
         manifest = json.loads((package / description.MANIFEST_FILE).read_text())
         assert manifest["arrays"]["device.exo_mass"]["shape"] == [5]
         with NativePlanner(package) as runtime:
-            statuses[name] = int(runtime.plan_batch(*(t.numpy() for t in req))[3][0])
+            statuses[name] = int(runtime.plan_batch(*(t.numpy() for t in req)).status[0])
     assert verdicts == {"light": True, "heavy": False}
     assert "torque_over_limit" not in decode_status(statuses["light"]).reasons
     heavy_status = decode_status(statuses["heavy"])

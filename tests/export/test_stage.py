@@ -88,7 +88,7 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
         ids = [frozen.subtasks.index(s.id) for s in task.subtasks]
         req = freeze.stacked_requests(freeze.chained_plans(planner, ids, evals, arms, rest,
                                                            chunk=10_000))
-        status = frozen(*req)[3].reshape(len(ids), len(evals), len(arms))
+        status = frozen(*req).status.reshape(len(ids), len(evals), len(arms))
         assert (status[:, inside] == 0).all(), f"{task_id}: an in-hull position is refused"
         n_checked += int(inside.sum())
     assert n_checked >= 6

@@ -119,7 +119,7 @@ def test_malformed_fit_params_fail_before_work(tmp_path):
 
 
 def test_recording_opens_on_content_and_logs_the_skipped_demonstration(fitted):
-    from pipeline.core import viewcheck
+    from pipeline import viewcheck
 
     rrd = fitted / "reports" / "rerun" / "fit.rrd"
     assert_opens_on_content(rrd)

@@ -214,7 +214,8 @@ def velocity_case(planner: StandInPlanner) -> tuple[envelope.Envelope, tuple[tor
     limit[joint] = float(peak[:, joint].mean())
     env = envelope.build_envelope(
         training_contexts(), training_starts(), np.array([[0.30, 0.38], [0.30, 0.38]]),
-        np.deg2rad(MECH_DEG), limit, 0.03, 0.2, 1e-9, ACC_RAD_S2, SEA_NM)
+        np.deg2rad(MECH_DEG), limit, 0.03, 0.2, tolerance=1e-9, acceleration_rad_s2=ACC_RAD_S2,
+        torque_nm=SEA_NM, end_speed_rad_s=0.01, start_tolerance=1e-9, body_mass_kg=75.0)
     row = tuple(t[fast:fast + 1].clone() for t in inputs)
     return env, row
 

@@ -28,15 +28,19 @@ def require_native_toolchain(what: str) -> None:
         pytest.skip("nlohmann/json.hpp is missing (apt-get install nlohmann-json3-dev)")
 
 
-def build_controller(build: Path = BUILD, sanitize: bool = False) -> Path:
-    """cmake + build of controller/ into `build` (incremental); the build directory."""
+def build_controller(build: Path = BUILD, sanitize: bool = False,
+                     targets: tuple[str, ...] = ()) -> Path:
+    """cmake + build of controller/ into `build` (incremental): every target, or only
+    `targets` (and what they link); the build directory."""
     if shutil.which("cmake") is None or shutil.which("g++") is None:
         pytest.fail("cmake and g++ are needed to build controller/ (see controller/README.md)")
     flags = [f"-DEXO_SANITIZE={'ON' if sanitize else 'OFF'}", "-DCMAKE_BUILD_TYPE=Release"]
     conf = subprocess.run(["cmake", "-S", str(REPO / "controller"), "-B", str(build), *flags],
                           capture_output=True, text=True)
     assert conf.returncode == 0, conf.stdout[-4000:] + conf.stderr[-4000:]
-    done = subprocess.run(["cmake", "--build", str(build), "-j2"], capture_output=True, text=True)
+    only = ["--target", *targets] if targets else []
+    done = subprocess.run(["cmake", "--build", str(build), "-j2", *only], capture_output=True,
+                          text=True)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
     return build
 

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.ingest.params import IngestParams
 from pipeline.simulate.writers import (
     ImuLog,
     ImuSeries,
 )
+from tests.helpers.params import ingest_params
 
 NAMES = ("sAA", "sFE", "sIE", "eFE")
 
 
-CFG = IngestParams()
+CFG = ingest_params()
 T0 = 1_555_000_000 * 10**9
 
 

@@ -37,3 +37,21 @@ def small_scene(params: dict) -> dict:
     params["protocol"]["eval_counts"] = dict(protocol["eval_counts"])
     params["protocol"]["gca"] = dict(protocol["gca"])
     return params
+
+
+def _merged(base: dict, overrides: dict) -> dict:
+    out = dict(base)
+    for key, value in overrides.items():
+        out[key] = _merged(base[key], value) if isinstance(value, dict) and isinstance(
+            base.get(key), dict) else value
+    return out
+
+
+def ingest_params(**overrides):
+    """`IngestParams` of the repository's params.yaml with `overrides` merged in (nested dicts
+    key by key: ``topics={"joint_states": "/topic"}`` keeps the other topics). The models keep
+    no defaults of their own for the rig's topics and calibration: params.yaml is their home."""
+    from pipeline.ingest.params import IngestParams
+
+    raw = yaml.safe_load((ROOT / "params.yaml").read_text())["ingest"]
+    return IngestParams.model_validate(_merged(raw, overrides))

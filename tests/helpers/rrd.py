@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.core import viewcheck
+from pipeline import viewcheck
 from pipeline.core.viz import TIMELINE
 
 

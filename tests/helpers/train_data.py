@@ -138,7 +138,11 @@ def make_dataset(n_positions: dict[str, int] | None = None, repetitions: int = 2
 
 
 def small_train_params() -> dict:
-    return {"hidden": 6, "lm": {"max_iter": 60, "restarts": 2, "patience": 10},
+    """A fast train section (it replaces params.yaml's; unset keys take the model defaults,
+    which equal params.yaml's, tests/core/test_params_defaults.py). goal_weight 1 is what these
+    tests always ran with (the model's old default); params.yaml's 100 leaves one synthetic
+    adaptation case's worst error unimproved by the loops, which a test asserts."""
+    return {"hidden": 6, "goal_weight": 1.0, "lm": {"max_iter": 60, "restarts": 2, "patience": 10},
             "adam": {"max_epochs": 300, "patience": 50}, "rerun_test_trials": 1}
 
 

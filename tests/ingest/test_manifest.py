@@ -15,11 +15,12 @@ from pathlib import Path
 import pytest
 
 from pipeline.ingest.manifest import SAFE_ID, check_recordings
-from pipeline.ingest.params import MANIFEST_COLUMNS, IngestParams
+from pipeline.ingest.params import MANIFEST_COLUMNS
+from tests.helpers.params import ingest_params
 from tests.helpers.recordings import good_row, write_manifest, write_scene
 from tests.helpers.repo import ROOT, tool_env
 
-CFG = IngestParams()
+CFG = ingest_params()
 
 
 @pytest.fixture

@@ -21,7 +21,6 @@ from rosbags.rosbag1 import Writer as Rosbag1Writer
 from rosbags.typesys import Stores, get_typestore
 
 from pipeline.ingest import bulk
-from pipeline.ingest.params import IngestParams
 from pipeline.ingest.readers import (
     RecordingError,
     read_imu,
@@ -43,6 +42,7 @@ from pipeline.simulate.writers import (
     write_nesm_log,
 )
 from tests.helpers.ingest_logs import CFG, NAMES, T0, _imu_log
+from tests.helpers.params import ingest_params
 
 MARKER = 0.123456789012345  # a value we can find in an uncompressed bag's bytes
 
@@ -317,7 +317,7 @@ def test_every_thirdparty_recording_is_read_or_refused_with_a_reason(shared_thir
 
 def test_thirdparty_bag_folder_that_silently_yields_nothing_is_caught(shared_thirdparty: Path):
     talker = shared_thirdparty / "ros2+rosbag2/rosbag2_py/test/resources/mcap/talker"
-    cfg = IngestParams(topics={"joint_states": "/topic"},
+    cfg = ingest_params(topics={"joint_states": "/topic"},
                        msgtypes={"joint_state": ["std_msgs/msg/String"]})
     with pytest.raises(RecordingError, match="read 0 messages but the recording's"):
         read_nesm(talker, cfg, [])
@@ -328,7 +328,7 @@ def test_thirdparty_files_with_matching_topics_are_taken(shared_thirdparty: Path
     # robot_localization's bags carry sensor_msgs/Imu on /imu/data: configured as "joint
     # states" they must be refused for their type, not crash or pass.
     bag = shared_thirdparty / "cra-ros-pkg+robot_localization/test/test2.bag"
-    cfg = IngestParams(topics={"joint_states": "/imu/data"})
+    cfg = ingest_params(topics={"joint_states": "/imu/data"})
     with pytest.raises(RecordingError, match="message type 'sensor_msgs/msg/Imu'"):
         read_nesm(bag, cfg, [])
 
@@ -336,11 +336,11 @@ def test_thirdparty_files_with_matching_topics_are_taken(shared_thirdparty: Path
 def test_thirdparty_legacy_jointstate_bag_is_taken_when_configured_for_it(shared_thirdparty):
     # Legacy roslib/Header definitions: AnyReader refuses them, the ROS 1 fallback reads them.
     legacy = shared_thirdparty / "ros+robot_state_publisher/test/joint_states_indexed.bag"
-    cfg = IngestParams(topics={"joint_states": "joint_states"})
+    cfg = ingest_params(topics={"joint_states": "joint_states"})
     with pytest.raises(RecordingError, match="do not match the configured") as exc:
         read_nesm(legacy, cfg, [])
     names = ast.literal_eval(str(exc.value).split("joint names ")[1].split(" do not")[0])
-    rec = read_nesm(legacy, IngestParams(topics={"joint_states": "joint_states"},
+    rec = read_nesm(legacy, ingest_params(topics={"joint_states": "joint_states"},
                                          joint_names=names), [])
     assert rec.counts["joint_states"] == 1598
     assert rec.joints.fields["position"].shape == (1598 - rec.joints.n_duplicates, len(names))

@@ -17,9 +17,9 @@ import pytest
 from pipeline.core.params import Limits
 from pipeline.ingest import clock
 from pipeline.ingest.errors import RULES, WHOLE_FILE, RecordingError
-from pipeline.ingest.params import IngestParams
 from pipeline.ingest.plausibility import RULE_KEYS, PlausibilityLimits, check_imu, check_nesm
 from pipeline.ingest.readers import ImuRecording, NesmRecording, QuarantineReason, Stream
+from tests.helpers.params import ingest_params
 from tests.helpers.repo import ROOT
 
 INGEST = ROOT / "pipeline" / "ingest"
@@ -77,7 +77,7 @@ def test_every_reason_has_a_known_rule_and_names_its_key(where: str, call: ast.C
 
 # ------------------------------------------------------------------- the reasons themselves
 
-CFG = IngestParams()
+CFG = ingest_params()
 LIMITS = PlausibilityLimits.from_params(
     Limits.model_validate({
         "mechanical_deg": {"sAA": [-90, 0], "sFE": [-90, 0], "sIE": [-75, 25], "eFE": [0, 120],

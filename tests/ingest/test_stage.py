@@ -26,6 +26,9 @@ from tests.helpers.recordings import sha256_tree
 from tests.helpers.repo import ROOT, VENV_BIN
 from tests.helpers.rrd import assert_opens_on_content
 
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("ingest-stage")
+
 
 def _params(root: Path, **ingest_overrides) -> Path:
     params = small_scene(yaml.safe_load((ROOT / "params.yaml").read_text()))

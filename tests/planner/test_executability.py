@@ -15,7 +15,9 @@ from pipeline.planner import executability as ex
 MECH = np.deg2rad([[-90.0, 0.0], [-90.0, 0.0], [-75.0, 25.0], [0.0, 120.0], [-100.0, 100.0]])
 QD_MAX = np.deg2rad([180.0, 180.0, 180.0, 240.0, 300.0])
 LIMITS = ex.ExecutabilityLimits(q_low=MECH[:, 0], q_high=MECH[:, 1], qd_max=QD_MAX,
-                                torque_peak=np.array([60.0, 60.0, 30.0, 30.0, math.inf]))
+                                torque_peak=np.array([60.0, 60.0, 30.0, 30.0, math.inf]),
+                                end_speed=0.01, start_tolerance=1e-6, limit_tolerance=1e-9,
+                                qdd_max=None)
 BODY = ex.BodyModel()
 DT = 1e-3
 Q0 = np.deg2rad([-30.0, -20.0, -10.0, 80.0, -40.0])

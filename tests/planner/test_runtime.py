@@ -19,13 +19,17 @@ from pipeline.planner.runtime import (
     PlannerError,
     build_planner,
     planner_input_slots,
+    scaled_taus,
     scene_points,
     target_map,
     wrist_position_jacobian,
 )
-from pipeline.planner.time_scale import calibrate_time_scale, scaled_taus
 from pipeline.train import networks as nn
+from pipeline.train.time_scale import calibrate_time_scale
 from tests.helpers.train_data import SCENE, write_dataset
+
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("planner-runtime")
 
 F64 = torch.float64
 
@@ -638,7 +642,7 @@ def test_a_replan_from_a_moving_state_starts_without_braking(trained):
     assert float(torch.cat(steps["free"]).max()) > 2 * float(torch.cat(steps["zero"]).max())
 
 
-# --- time scaling (pipeline.planner.time_scale): the same path over c·τ, speeds / c ---------
+# --- time scaling (pipeline.train.time_scale): the same path over c·τ, speeds / c ---------
 
 TS_REST = np.array([-0.2, -0.3, -0.1, 0.8, -0.5])
 TS_ARMS = np.array([[0.30, 0.30], [0.36, 0.34]])

@@ -22,6 +22,9 @@ from pipeline.simulate import stage as simulate
 from tests.helpers.params import small_scene
 from tests.helpers.rrd import assert_opens_on_content, driven_arms
 
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("simulate-stage")
+
 ROOT = Path(__file__).resolve().parents[2]
 RERUN = Path(sys.executable).parent / "rerun"
 

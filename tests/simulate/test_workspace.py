@@ -21,6 +21,9 @@ from pipeline.core.errors import ParamsError
 from pipeline.simulate import scene as sc
 from pipeline.simulate.stage import workspace_feasibility, workspace_summary
 
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("simulate-workspace")
+
 ROOT = Path(__file__).resolve().parents[2]
 PARAMS = load_all_params(ROOT / "params.yaml")
 SCENE = sc.Scene.from_params(PARAMS.protocol)

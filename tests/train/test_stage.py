@@ -19,6 +19,9 @@ from pipeline.train import stage as train
 from tests.helpers.rrd import assert_opens_on_content
 from tests.helpers.train_data import copy_dataset, make_dataset, write_dataset
 
+# The module's fixtures are costly: one worker builds them once (not one per worker).
+pytestmark = pytest.mark.xdist_group("train-stage")
+
 
 @contextmanager
 def _in(path: Path):

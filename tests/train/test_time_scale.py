@@ -7,7 +7,7 @@ import pandas as pd
 from scipy.spatial import Delaunay
 
 from pipeline.core.tasks import OBJECT_COLUMNS, TASKS
-from pipeline.planner.time_scale import interior_positions
+from pipeline.train.time_scale import interior_positions
 
 
 def _training(rng: np.random.Generator, n: int = 12) -> pd.DataFrame:
