@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-$(shell cat pyproject.toml | sha256sum | cut -c1-12)
 export DVC_NO_ANALYTICS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: setup native-deps repro test test-fast bench look lint format clean-venv worlds
+.PHONY: setup native-deps repro test test-fast bench look docs-pictures lint format clean-venv worlds
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -51,6 +51,10 @@ bench: repro
 # Screenshots of each reports/rerun/<stage>.rrd as the web viewer opens it (Debian: chromium).
 look: setup
 	$(PY) tools/look.py
+
+# The same pictures into docs/rerun/ with the run they show (docs/rerun/PROVENANCE.json, tested).
+docs-pictures: setup
+	$(PY) tools/look.py --docs
 
 lint: setup
 	$(VENV)/bin/ruff check pipeline tests benchmarks tools

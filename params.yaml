@@ -358,10 +358,14 @@ summary:                     # headline figures (reports/summary.json), each bes
     - {name: segment_boundary_error_ms_p95, file: segment.json, key: vs_truth.used.boundary_error_p95_ms, op: "<=", target: 100.0, unit: ms, needs_truth: true}
     - {name: segment_right_count_fraction, file: segment.json, key: vs_truth.used.trials_right_count_fraction, op: "==", target: 1.0, needs_truth: true}
     - {name: fit_rmse_deg_median, file: fit.json, key: rmse_deg_median, op: "<=", target: 0.3, unit: deg}
-    - {name: train_goal_error_deg_median, file: train.json, key: summary.goal_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg}
-    - {name: train_goal_error_deg_p95, file: train.json, key: summary.goal_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg}
-    # The same target for a Gaussian-process reference learner on the same split (train.json: goal_reference):
-    # whether the networks or the data fall short (docs/generalisation.md).
+    # The networks' test goal error against the position mean is judged against the same-run GP
+    # reference on the same split, scored by the same code (issue 29: a target no world can be tuned to).
+    - {name: train_goal_error_deg_median, file: train.json, key: summary.goal_error_vs_position_mean_deg_median, op: "<=", target: 1.0, relative_to: summary.goal_gp_error_vs_position_mean_deg_median, unit: deg}
+    - {name: train_goal_error_deg_p95, file: train.json, key: summary.goal_error_vs_position_mean_deg_p95, op: "<=", target: 1.0, relative_to: summary.goal_gp_error_vs_position_mean_deg_p95, unit: deg}
+    # Reported, not judged: against the noise floor, which the protocol's size sets (docs/generalisation.md).
+    - {name: train_goal_error_vs_floor_median, file: train.json, key: summary.goal_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg, counted: false}
+    - {name: train_goal_error_vs_floor_p95, file: train.json, key: summary.goal_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg, counted: false}
+    # The floor target for the Gaussian-process reference learner on the same split (train.json: goal_reference).
     - {name: train_goal_gp_reference_deg_median, file: train.json, key: summary.goal_gp_error_vs_position_mean_deg_median, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_median, unit: deg, reference: true}
     - {name: train_goal_gp_reference_deg_p95, file: train.json, key: summary.goal_gp_error_vs_position_mean_deg_p95, op: "<=", target: 1.25, relative_to: summary.goal_vs_position_mean_floor_deg_p95, unit: deg, reference: true}
     - {name: train_adaptation_mm_max, file: train.json, key: summary.adaptation_error_mm_max, op: "<=", target: 10.0, unit: mm}

@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import base64
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -36,6 +37,8 @@ from pipeline import viewcheck  # noqa: E402
 from pipeline.cli import STAGES  # noqa: E402  (the repository, run as a script)
 
 HOST = "127.0.0.1"
+DOCS_DIR = Path("docs/rerun")  # the pictures docs/rerun.md shows (`--docs`)
+PROVENANCE = "PROVENANCE.json"
 # The gRPC-web call by which the viewer reads the served recording.
 DATA_REQUEST = "MessageProxyService/ReadMessages"
 # The page's viewer handle (index.html sets `window._handle`) and its state, decoded.
@@ -265,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("stages", nargs="*", metavar="STAGE", help=f"any of {', '.join(STAGES)}")
     parser.add_argument("--rrd-dir", type=Path, default=Path("reports/rerun"))
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--docs", action="store_true",
+                        help=f"write the pictures of {DOCS_DIR} with their provenance "
+                             f"({DOCS_DIR / PROVENANCE}): the run they show")
     parser.add_argument("--size", default="1600x900")
     parser.add_argument("--settle", type=float, default=4.0, help="seconds between screenshots")
     parser.add_argument("--timeout", type=float, default=600.0,
@@ -273,10 +279,31 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [s for s in args.stages if s not in STAGES]
     if unknown:
         parser.error(f"unknown stage(s) {unknown}; choose from {', '.join(STAGES)}")
+    if args.docs and args.stages:
+        parser.error("--docs retakes every picture (one provenance for all of them)")
     width, height = (int(v) for v in args.size.lower().split("x"))
-    out = args.out or args.rrd_dir / "screenshots"
-    look(args.stages or list(STAGES), args.rrd_dir, out, width, height, args.settle, args.timeout)
+    out = args.out or (ROOT / DOCS_DIR if args.docs else args.rrd_dir / "screenshots")
+    written = look(args.stages or list(STAGES), args.rrd_dir, out, width, height, args.settle,
+                   args.timeout)
+    if args.docs:
+        write_provenance(out / PROVENANCE, written, args.rrd_dir.parent / "summary.json")
     return 0
+
+
+def summary_digest(summary: Path) -> str:
+    """SHA-256 of a run's ``reports/summary.json``: which run a picture shows."""
+    return hashlib.sha256(summary.read_bytes()).hexdigest()
+
+
+def write_provenance(path: Path, pictures: list[Path], summary: Path) -> None:
+    """Beside the docs' pictures: the run they were taken from (its summary.json's hash, the
+    commit), so a test can tell when the run moved on and the pictures did not."""
+    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    record = {"summary_json_sha256": summary_digest(summary), "commit": commit,
+              "pictures": sorted(p.name for p in pictures)}
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"look: {path}: the run of summary.json {record['summary_json_sha256'][:12]}")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ output paths as arguments and hold none themselves.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -641,12 +643,25 @@ def _headline(summary: dict) -> list[str]:
                     "both [%]", "trials"], rows)]
 
 
-def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], reports_dir: Path,
-             gca_trial: pd.DataFrame, params) -> str:
-    """`reports/report.md`: tables with the paper's numbers beside ours, figures, definitions."""
-    ep = params.evaluate
-    ca_sub_note = f"{ep.ca_subject.upper_arm_m:.2f}/{ep.ca_subject.forearm_m:.2f} m"
-    deg = ep.thresholds.orientation_deg
+@dataclass(frozen=True)
+class ReportInputs:
+    """What `markdown` turns into `reports/report.md` (each section reads what it needs)."""
+
+    summary: dict
+    stats: pd.DataFrame
+    figures: dict[str, Path]
+    reports_dir: Path
+    gca_trial: pd.DataFrame
+    params: Any
+
+
+def _section_intro(r: ReportInputs) -> list[str]:
+    """The title, the purpose and the success/executability headline."""
+    summary = r.summary
+    figures = r.figures
+    reports_dir = r.reports_dir
+    ca = r.params.evaluate.ca_subject
+    ca_sub_note = f"{ca.upper_arm_m:.2f}/{ca.forearm_m:.2f} m"
     out = ["# exo-lbd evaluation: comparative analysis and GCA-sim",
            "",
            "Reproduction in simulation of the paper's section 2.6.2 and section 3 (Lauretti et "
@@ -663,8 +678,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
     out += [f"## Success (eq. 36) and executability, CA on the {ca_sub_note} subject and "
             "GCA-sim", "", *_headline(summary), "",
             f"![success rates]({figures['success'].relative_to(reports_dir)})", ""]
+    return out
 
-    # Readings.
+
+def _section_readings(r: ReportInputs) -> list[str]:
+    """Success under every reading of the printed equations."""
+    summary = r.summary
+    out: list[str] = []
     names = [PRIMARY.name] + [r.name for r in ALTERNATIVES]
     rows = [[_label(m)] + [_f(v.get(n)) for n in names]
             for m, v in summary["ca_success_by_reading"].items()]
@@ -677,14 +697,24 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             "1-1/2-1, palm down for 3-1/3-2, signed β).", "",
             _table(["method", *names], rows), "",
             *[f"- `{r.name}`: {r.what}" for r in (PRIMARY, *ALTERNATIVES)], ""]
+    return out
 
-    # Failures.
+
+def _section_failures(r: ReportInputs) -> list[str]:
+    """Which conditions of eq. 36 the CA trials fail."""
+    summary = r.summary
+    out: list[str] = []
     out += ["## Why trials fail (eq. 36), CA", "",
             _table(["task", "method", "failed conditions (trials; a trial can fail several)"],
                    [[t, _label(m), _counts(e["failed_conditions"])]
                     for t, per in summary["ca"].items() for m, e in per.items()]), ""]
+    return out
 
-    # Executability.
+
+def _section_executability(r: ReportInputs) -> list[str]:
+    """Executability on the NESM, per analysis and method."""
+    summary = r.summary
+    out: list[str] = []
     rows = []
     for label, entries in ([(f"CA {t}", per) for t, per in summary["ca"].items()]
                            + [(f"GCA-sim {t}", {methods.DMP: e})
@@ -720,8 +750,15 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                     "eq. 36 successes not ending at rest",
                     f"peak |τ| {'/'.join(TORQUE_JOINTS)} [Nm]",
                     "min margin sAA/sFE/sIE/eFE [Nm]"], rows), ""]
+    return out
 
-    # Feasibility.
+
+def _section_feasibility(r: ReportInputs) -> list[str]:
+    """Where the printed orientation thresholds can be met at all."""
+    summary = r.summary
+    ep = r.params.evaluate
+    deg = r.params.evaluate.thresholds.orientation_deg
+    out: list[str] = []
     feas = summary.get("feasibility") or {}
     if feas.get("ca"):
         rows = [[label, e["n"], _f(e["feasible_pct"]), _f(e["feasible_mechanical_only_pct"]),
@@ -753,8 +790,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                 "cannot:", "",
                 _table(["method", "task", "positions reachable", "success there [%]",
                         "positions unreachable", "success there [%]"], rows), ""]
+    return out
 
-    # Adaptation.
+
+def _section_adaptation(r: ReportInputs) -> list[str]:
+    """The DMP planner before and after the anthropometry adaptation."""
+    summary = r.summary
+    out: list[str] = []
     ad = summary.get("adaptation") or {}
     if ad.get("ca"):
         rows = []
@@ -774,8 +816,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                 f"{ad.get('default_loops')} loops.", "",
                 _table(["analysis", "loops", "success [%]", "executable [%]",
                         "success per task [%]", "wrist error median/p95/max [mm]"], rows), ""]
+    return out
 
-    # Baseline variants.
+
+def _section_baseline_variants(r: ReportInputs) -> list[str]:
+    """The baselines given other targets (diagnostic)."""
+    summary = r.summary
+    out: list[str] = []
     variants = summary.get("baseline_variants") or {}
     if variants:
         rows = []
@@ -792,8 +839,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                 "", *[f"- `{k}`: {v['what']}" for k, v in variants.items()], "",
                 _table(["given", "method", "success [%]", "with the shared targets [%]",
                         "per task [%]"], rows), ""]
+    return out
 
-    # Paper gaps.
+
+def _section_paper_gaps(r: ReportInputs) -> list[str]:
+    """Our success rates against the paper's, with the measured causes."""
+    summary = r.summary
+    out: list[str] = []
     gaps = summary.get("paper_gaps") or {}
     lines = []
     for m, e in gaps.items():
@@ -813,8 +865,15 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             f"Differences over {PAPER_GAP_POINTS:g} points come with the measured cause "
             "(failed conditions with their trial counts; the paper reports only the overall "
             "rate per method).", "", *lines, ""]
+    return out
 
-    # Figure 11 analogue table.
+
+def _section_comparative_analysis(r: ReportInputs) -> list[str]:
+    """The Figure 11 analogue and the demonstrations scored the same way."""
+    summary = r.summary
+    figures = r.figures
+    reports_dir = r.reports_dir
+    out: list[str] = []
     rows = []
     for task_id, per in summary["ca"].items():
         for method, e in per.items():
@@ -877,8 +936,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
         out += [f"Demonstrator meets eq. 36 on ≥ 95 % where reachable ({check['source']}): "
                 + ", ".join(f"{k} {'yes' if v else '**no**'}" for k, v in check.items()
                             if k != "source"), ""]
+    return out
 
-    # Statistics.
+
+def _section_statistics(r: ReportInputs) -> list[str]:
+    """The Wilcoxon signed-rank tests (2.6.2.8)."""
+    stats = r.stats
+    out: list[str] = []
     rows = []
     for _, r in stats.iterrows():
         rows.append([r["name"], r["n"], f"{r['median_a']:.4g}", f"{r['median_b']:.4g}",
@@ -892,8 +956,16 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             "p = 0.0028, vs IK-S p = 0.12; PhJL DMP vs IK-J p = 0.0024.", "",
             _table(["comparison", "n", "median DMP", "median baseline", "p", "significant"],
                    rows), ""]
+    return out
 
-    # Table 2 analogue.
+
+def _section_gca_table(r: ReportInputs) -> list[str]:
+    """GCA-sim, the analogue of Table 2."""
+    summary = r.summary
+    figures = r.figures
+    reports_dir = r.reports_dir
+    gca_trial = r.gca_trial
+    out: list[str] = []
     if len(gca_trial):
         g = summary["gca"]
         rows = []
@@ -927,8 +999,13 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
                         "paper GCA-sim"], rows), ""]
         if "gca_grid" in figures:
             out += [f"![GCA-sim grid]({figures['gca_grid'].relative_to(reports_dir)})", ""]
+    return out
 
-    # Cycle times.
+
+def _section_cycle_times(r: ReportInputs) -> list[str]:
+    """Cycle times (2.6.2.7)."""
+    summary = r.summary
+    out: list[str] = []
     rows = []
     for m, v in summary["cycle_time_ms"].items():
         per = summary["cycle_time_ms_per_subtask"][m]
@@ -946,7 +1023,14 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             "measured MATLAB R2014b on a Core 2 Duo." + load_txt, "",
             _table(["method", "ours [ms] (mean of subtasks)", "per subtask [ms]", "paper [ms]"],
                    rows), "", *ratios]
+    return out
 
+
+def _section_definitions(r: ReportInputs) -> list[str]:
+    """The definitions the scoring implements."""
+    summary = r.summary
+    ep = r.params.evaluate
+    out: list[str] = []
     tip = ", ".join(f"{v:.3f}" for v in summary["bottle_tip_in_hand_m"].values())
     mouth = summary.get("mouth_palm_source") or {}
     mouth_txt = (f"the volunteer's demonstrated palm normal ({mouth.get('n')} demonstrations, "
@@ -991,4 +1075,29 @@ def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], repor
             "`pipeline/evaluate/baselines.py`.",
             "- Every task is planned as its chain of subtasks, each starting from the previous "
             "one's end; the first from the rest posture.", ""]
-    return "\n".join(out)
+    return out
+
+
+REPORT_SECTIONS = (
+    _section_intro,
+    _section_readings,
+    _section_failures,
+    _section_executability,
+    _section_feasibility,
+    _section_adaptation,
+    _section_baseline_variants,
+    _section_paper_gaps,
+    _section_comparative_analysis,
+    _section_statistics,
+    _section_gca_table,
+    _section_cycle_times,
+    _section_definitions,
+)
+
+
+def markdown(summary: dict, stats: pd.DataFrame, figures: dict[str, Path], reports_dir: Path,
+             gca_trial: pd.DataFrame, params) -> str:
+    """`reports/report.md`: tables with the paper's numbers beside ours, figures, definitions
+    (one function per section, in `REPORT_SECTIONS` order)."""
+    r = ReportInputs(summary, stats, figures, reports_dir, gca_trial, params)
+    return "\n".join(line for section in REPORT_SECTIONS for line in section(r))

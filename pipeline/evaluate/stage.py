@@ -29,7 +29,7 @@ import json
 import logging
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -316,6 +316,19 @@ class Context:
         return tg.build_targets(task_id, objects, self.geometry, self.rest_q, upper_arm,
                                 forearm, self.mouth_palm, self.pour_pronation, self.tip_in_hand)
 
+    def ca_tasks(self, tasks: Iterable[str] = TASKS
+                 ) -> Iterator[tuple[str, dict[str, np.ndarray], int, tg.Targets]]:
+        """(task, objects, positions, targets) of each task with evaluation positions, on the
+        CA subject (paper 2.6.2.1)."""
+        ca = self.params.evaluate.ca_subject
+        for task_id in tasks:
+            objects = task_objects(self.positions, task_id)
+            n_pos = len(next(iter(objects.values())))
+            if n_pos == 0:
+                continue
+            yield task_id, objects, n_pos, self.targets(
+                task_id, objects, np.full(n_pos, ca.upper_arm_m), np.full(n_pos, ca.forearm_m))
+
     def planner_for(self, method: str, targets: tg.Targets, objects) -> mt.SubtaskPlanner:
         """The planner of `method` (`methods` table; an unknown name raises) for `targets`."""
         if method == methods.DMP:
@@ -406,15 +419,9 @@ def _annotate(df: pd.DataFrame, objects: dict, task_id: str, **cols) -> pd.DataF
 def evaluate_ca(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame, dict, dict]:
     """CA: the three methods on the CA subject at every evaluation position, each task's one
     `Targets` object given to all three planners and the scoring."""
-    ca = ctx.params.evaluate.ca_subject
     subs, trials, walls, kept = [], [], {}, {}
-    for task_id in progress(TASKS, desc="CA tasks", total=len(TASKS)):
-        objects = task_objects(ctx.positions, task_id)
-        n_pos = len(next(iter(objects.values())))
-        if n_pos == 0:
-            continue
-        targets = ctx.targets(task_id, objects, np.full(n_pos, ca.upper_arm_m),
-                              np.full(n_pos, ca.forearm_m))
+    for task_id, objects, n_pos, targets in ctx.ca_tasks(
+            progress(TASKS, desc="CA tasks", total=len(TASKS))):
         planned_all, task_trials = {}, []
         for method in methods.names():
             res = ctx.run(method, targets, objects)
@@ -446,18 +453,11 @@ def evaluate_ca(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame, dict, dict]:
 def evaluate_ca_loops(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The DMP planner on the CA subject with each of `evaluate.adaptation_loops` loops other
     than the default (the default's rows come from `evaluate_ca`)."""
-    ca = ctx.params.evaluate.ca_subject
     subs, trials = [], []
     for loops in ctx.params.evaluate.adaptation_loops:
         if loops == ctx.planner.loops:
             continue
-        for task_id in TASKS:
-            objects = task_objects(ctx.positions, task_id)
-            n_pos = len(next(iter(objects.values())))
-            if n_pos == 0:
-                continue
-            targets = ctx.targets(task_id, objects, np.full(n_pos, ca.upper_arm_m),
-                                  np.full(n_pos, ca.forearm_m))
+        for task_id, objects, _, targets in ctx.ca_tasks():
             res = ctx.run(methods.DMP, targets, objects, loops=loops)
             tags = {"method": methods.DMP, "task": task_id, "subject_id": "ca", "analysis": "ca",
                     "loops": loops}
@@ -549,15 +549,8 @@ def variant_targets(ctx: Context, targets: tg.Targets, name: str) -> tg.Targets:
 def evaluate_variants(ctx: Context) -> pd.DataFrame:
     """CA success (eq. 36, primary) of both baselines given `VARIANTS`' targets instead: what
     the choice of the targets they are given does to their numbers."""
-    ca = ctx.params.evaluate.ca_subject
     rows = []
-    for task_id in TASKS:
-        objects = task_objects(ctx.positions, task_id)
-        n_pos = len(next(iter(objects.values())))
-        if n_pos == 0:
-            continue
-        targets = ctx.targets(task_id, objects, np.full(n_pos, ca.upper_arm_m),
-                              np.full(n_pos, ca.forearm_m))
+    for task_id, _, _, targets in ctx.ca_tasks():
         for name in VARIANTS:
             given = variant_targets(ctx, targets, name)
             for method in methods.baseline_names():

@@ -41,10 +41,11 @@ def headline(metrics: Mapping[str, Any], figures: list[Figure],
     `ground_truth` (real recordings), figures that need it are listed in ``not_measured`` with
     value and passed None; every other figure must be present. ``reference`` figures (another
     method's) are reported with their pass/fail, listed in ``references`` and left out of the
-    counts and of ``failed``: they are not our result.
+    counts and of ``failed``: they are not our result. Figures with ``counted`` False are ours
+    but reported only: listed in ``reported``, left out of the counts and of ``failed``.
     """
     out: dict[str, Any] = {}
-    failed, not_measured, references = [], [], []
+    failed, not_measured, references, reported = [], [], [], []
     for f in figures:
         if f.needs_truth and not ground_truth:
             out[f.name] = {"value": None, "op": f.op, "target": f.target, "unit": f.unit,
@@ -57,13 +58,18 @@ def headline(metrics: Mapping[str, Any], figures: list[Figure],
         ok = bool(_OPS[f.op](value, target))
         out[f.name] = {"value": value, "op": f.op, "target": target, "unit": f.unit,
                        "passed": ok, "source": f"{f.file}:{f.key}", "reference": f.reference}
+        if not f.counted:
+            out[f.name]["counted"] = False
         if f.reference:
             references.append(f.name)
+        elif not f.counted:
+            reported.append(f.name)
         elif not ok:
             failed.append(f.name)
-    n_measured = len(figures) - len(not_measured) - len(references)
+    n_measured = len(figures) - len(not_measured) - len(references) - len(reported)
     return {"figures": out, "n_passed": n_measured - len(failed), "n_figures": n_measured,
-            "failed": failed, "not_measured": not_measured, "references": references}
+            "failed": failed, "not_measured": not_measured, "references": references,
+            "reported": reported}
 
 
 def flat(summary: Mapping[str, Any]) -> dict[str, float]:

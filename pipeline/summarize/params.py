@@ -30,6 +30,10 @@ class Figure(Section):
     # A reference method's figure (e.g. another learner on the same split, scored by the same
     # code): reported beside ours with its pass/fail, never counted in n_passed / failed.
     reference: bool = False
+    # False: our own figure, reported with its target and pass/fail but not judged by, so left
+    # out of n_passed / failed (e.g. the goal error against its noise floor, which the
+    # protocol's size sets rather than the learner: docs/generalisation.md).
+    counted: bool = True
 
     @field_validator("name")
     @classmethod

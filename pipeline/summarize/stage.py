@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = headline(metrics, figures, ground_truth)
     out = {**flat(summary), "n_passed": summary["n_passed"], "n_figures": summary["n_figures"],
            "targets": summary["figures"], "failed": summary["failed"],
-           "not_measured": summary["not_measured"], "references": summary["references"]}
+           "not_measured": summary["not_measured"], "references": summary["references"],
+           "reported": summary["reported"]}
     (reports / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
     log.info("%d of %d headline figures meet their targets%s", summary["n_passed"],
              summary["n_figures"],
@@ -71,6 +72,8 @@ def table_markdown(summary: dict[str, Any]) -> str:
         mark = "pass" if f["passed"] else "**FAIL**"
         if f.get("reference"):
             mark = f"reference: {'meets' if f['passed'] else 'misses'} it"
+        elif f.get("counted") is False:
+            mark = f"reported: {'meets' if f['passed'] else 'misses'} it"
         lines.append(f"| {name} | {f['value']:.4g} {f['unit']} | {f['op']} {f['target']:.4g} | "
                      f"{mark} | {f['source']} |")
     return "\n".join(lines) + "\n"

@@ -77,7 +77,7 @@ def adaptation_report(adapt: pd.DataFrame, rest: pd.DataFrame, loops: int, mode:
                       tolerance_m: float) -> tuple[dict, dict]:
     """train.json's ``adaptation`` section and its summary figures.
 
-    `adapt` = `pipeline.planner.runtime.adaptation_errors` (reach subtasks), `rest` =
+    `adapt` = `pipeline.train.adaptation_scores.adaptation_errors` (reach subtasks), `rest` =
     `rest_errors` (rest subtasks, joint space). The headline error is taken over every reach
     case (evaluation position × GCA subject × reach subtask) of the planner's mode after its
     loops except those it refuses *and* the reference sweep finds unreachable: a refusal of a

@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +32,12 @@ from pipeline.planner.runtime import (
     NETWORKS_FORMAT,
     REST_KEY,
     TIME_SCALE_KEY,
-    adaptation_errors,
     planner_from_params,
     planner_input_slots,
-    rest_errors,
     rest_posture_from_params,
 )
-from pipeline.train import networks as nn
-from pipeline.train import split
+from pipeline.train import networks, split
+from pipeline.train.adaptation_scores import adaptation_errors, rest_errors
 from pipeline.train.errors import TrainInputError
 from pipeline.train.params import SECTIONS
 from pipeline.train.recording import record
@@ -133,7 +132,8 @@ def _stats_mm(values: np.ndarray) -> dict[str, float]:
 
 
 def networks_payload(
-    data: nn.NetworkData, nets: nn.Nets, scaling: nn.Scaling, hidden: int, meta: dict[str, Any]
+    data: networks.NetworkData, nets: networks.Nets, scaling: networks.Scaling, hidden: int,
+    meta: dict[str, Any],
 ) -> dict[str, Any]:
     """The plain dict of `networks.pt` (contracts.md "data/models/"), stacked over joints."""
     out: dict[str, Any] = {
@@ -202,11 +202,23 @@ def split_and_assemble(params, dmp_df: pd.DataFrame, episodes: pd.DataFrame, sub
     }
 
     keys = [(s, j) for s in subtasks for j in JOINTS]
-    data = nn.assemble_network_data(dmp_df, episodes, part_of_trial, keys, ctx_cols)
-    train_mask = data.sample_mask * (data.part == 0).to(nn.DTYPE)
-    scaling = nn.fit_scaling(data.x, data.y, train_mask, data.in_mask, data.out_mask)
+    data = networks.assemble_network_data(dmp_df, episodes, part_of_trial, keys, ctx_cols)
+    train_mask = data.sample_mask * (data.part == 0).to(networks.DTYPE)
+    scaling = networks.fit_scaling(data.x, data.y, train_mask, data.in_mask, data.out_mask)
     problems = [data.problem(scaling, i, p.goal_weight) for i in range(3)]
     return split_df, data, scaling, problems
+
+
+def _train_lm(problems: list[networks.Problem], p, seed: int, restarts: int, combine: str
+              ) -> networks.TrainResult:
+    """`networks.train_lm` on the train and validation problems with ``train``'s settings."""
+    lm = p.lm
+    return networks.train_lm(
+        problems[0], problems[1], p.hidden, seed, restarts=restarts, max_iter=lm.max_iter,
+        eps_grad=lm.eps_grad, eps_step=lm.eps_step, mu_init=lm.mu_init, patience=lm.patience,
+        init_scale=p.init_scale, weight_decay=lm.weight_decay, combine=combine,
+        sample_block=lm.sample_block, regularisation=lm.regularisation,
+        bayes_tolerance=lm.bayes_tolerance)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -244,24 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         data.y.shape[2],
     )
 
-    lm = nn.train_lm(
-        problems[0],
-        problems[1],
-        p.hidden,
-        params.seed,
-        p.lm.restarts,
-        p.lm.max_iter,
-        p.lm.eps_grad,
-        p.lm.eps_step,
-        p.lm.mu_init,
-        p.lm.patience,
-        p.init_scale,
-        p.lm.weight_decay,
-        combine=p.lm.combine,
-        sample_block=p.lm.sample_block,
-        regularisation=p.lm.regularisation,
-        bayes_tolerance=p.lm.bayes_tolerance,
-    )
+    lm = _train_lm(problems, p, params.seed, restarts=p.lm.restarts, combine=p.lm.combine)
     log.info(
         "LM: %.2f s, mean val MSE %.3g (%d restarts, %s)",
         lm.wall_s,
@@ -269,24 +264,8 @@ def main(argv: list[str] | None = None) -> int:
         p.lm.restarts,
         p.lm.combine,
     )
-    lm_single = nn.train_lm(
-        problems[0],
-        problems[1],
-        p.hidden,
-        params.seed,
-        1,
-        p.lm.max_iter,
-        p.lm.eps_grad,
-        p.lm.eps_step,
-        p.lm.mu_init,
-        p.lm.patience,
-        p.init_scale,
-        p.lm.weight_decay,
-        sample_block=p.lm.sample_block,
-        regularisation=p.lm.regularisation,
-        bayes_tolerance=p.lm.bayes_tolerance,
-    )
-    adam = nn.train_adam(
+    lm_single = _train_lm(problems, p, params.seed, restarts=1, combine="best")
+    adam = networks.train_adam(
         problems[0],
         problems[1],
         p.hidden,
@@ -299,12 +278,12 @@ def main(argv: list[str] | None = None) -> int:
     log.info("Adam: %.2f s, mean val MSE %.3g", adam.wall_s, float(adam.val_mse.mean()))
 
     with torch.no_grad():
-        pred = scaling.y_inverse(nn.forward(lm.nets, problems[0].x))
+        pred = scaling.y_inverse(networks.forward(lm.nets, problems[0].x))
     test_mask = problems[2].sample_mask
-    goal_err = nn.goal_errors(data, pred, 2)
+    goal_err = networks.goal_errors(data, pred, 2)
     w_mask = data.out_mask.clone()
     w_mask[:, 0] = 0
-    r2 = nn.r_squared(pred, data.y, test_mask, w_mask)
+    r2 = networks.r_squared(pred, data.y, test_mask, w_mask)
     traj = trajectory_errors(data, pred, basis_df, 2, TRAJ_SAMPLES)
 
     # hidden: the restarts' average is one network of restarts x hidden units
@@ -347,7 +326,7 @@ def main(argv: list[str] | None = None) -> int:
         sel = test_mask[k] > 0
         if not sel.any():
             continue
-        ctx = torch.zeros(int(sel.sum()), 6, dtype=nn.DTYPE)  # the task's context vector
+        ctx = torch.zeros(int(sel.sum()), 6, dtype=networks.DTYPE)  # the task's context vector
         slots = planner_input_slots(subtask)
         ctx[:, slots] = data.x[k, sel, : len(slots)]
         idx = torch.full((len(ctx),), planner.subtasks.index(subtask), dtype=torch.long)
@@ -361,19 +340,10 @@ def main(argv: list[str] | None = None) -> int:
 
     metrics = build_report(
         p,
-        keys,
-        data,
-        lm,
-        lm_single,
-        adam,
-        problems,
-        goal_err,
-        r2,
-        traj,
-        adapt,
-        rest,
-        parity,
-        split_df,
+        Training(keys=keys, data=data, problems=problems, split=split_df, lm=lm,
+                 lm_single=lm_single, adam=adam),
+        Scores(goal_errors=goal_err, weight_r2=r2, trajectory=traj, adaptation=adapt, rest=rest,
+               parity_rad=parity),
         params.planner.adaptation,
     )
     metrics["time_scale"] = time_scale_figures
@@ -414,13 +384,13 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def goal_reference(data: nn.NetworkData, pred: torch.Tensor, settings, seed: int
+def goal_reference(data: networks.NetworkData, pred: torch.Tensor, settings, seed: int
                    ) -> dict[str, Any]:
     """The networks' goal error against the position mean beside a Gaussian-process reference
     learner's (`pipeline.train.reference`) on the same split, scored by the same code, on the
     validation and test parts: each figure, its floor and their ratio."""
     t0 = time.perf_counter()
-    train_mask = (data.sample_mask * (data.part == 0).to(nn.DTYPE)).numpy()
+    train_mask = (data.sample_mask * (data.part == 0).to(networks.DTYPE)).numpy()
     gp_goal = gp_goal_predictions(data.x.numpy(), data.y[..., 0].numpy(), train_mask,
                                   data.in_mask.numpy(), data.position.numpy(),
                                   settings.optimizer_restarts, seed)
@@ -428,32 +398,46 @@ def goal_reference(data: nn.NetworkData, pred: torch.Tensor, settings, seed: int
     gp_pred[..., 0] = torch.as_tensor(gp_goal)
     out: dict[str, Any] = {}
     for name, prediction in (("networks", pred), ("gaussian_process", gp_pred)):
-        out[name] = {part: nn.goal_error_vs_floor(nn.goal_errors(data, prediction, i))
+        out[name] = {part: networks.goal_error_vs_floor(networks.goal_errors(data, prediction, i))
                      for i, part in ((1, "val"), (2, "test"))}
     out["gaussian_process"]["kernel"] = "constant x anisotropic RBF + white noise, ML-II"
     out["gaussian_process"]["wall_s"] = time.perf_counter() - t0
     return out
 
 
-def build_report(
-    p,
-    keys,
-    data,
-    lm,
-    lm_single,
-    adam,
-    problems,
-    goal_err,
-    r2,
-    traj,
-    adapt,
-    rest,
-    parity,
-    split_df,
-    adaptation_params,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Training:
+    """What the trainers produced, with the data and the split they trained on."""
+
+    keys: list[tuple[str, str]]  # (subtask, joint) per network
+    data: networks.NetworkData
+    problems: list[networks.Problem]  # train, val, test
+    split: pd.DataFrame
+    lm: networks.TrainResult
+    lm_single: networks.TrainResult  # one restart: the paper's single network
+    adam: networks.TrainResult
+
+
+@dataclass(frozen=True)
+class Scores:
+    """The trained networks and planner scored on the held-out parts."""
+
+    goal_errors: Any  # `networks.goal_errors` on the test part
+    weight_r2: torch.Tensor  # (K,)
+    trajectory: Any  # `scores.trajectory_errors`
+    adaptation: pd.DataFrame  # `adaptation_scores.adaptation_errors`
+    rest: pd.DataFrame  # `adaptation_scores.rest_errors`
+    parity_rad: float  # planner vs trained batch
+
+
+def build_report(p, run: Training, scores: Scores, adaptation_params) -> dict[str, Any]:
+    """``reports/train.json`` from the training run and its scores."""
+    keys, lm, lm_single, adam = run.keys, run.lm, run.lm_single, run.adam
+    problems, split_df = run.problems, run.split
+    goal_err, r2, traj = scores.goal_errors, scores.weight_r2, scores.trajectory
+    adapt, rest, parity = scores.adaptation, scores.rest, scores.parity_rad
     per_net = {}
-    losses = [nn.mse(lm.nets, pb) for pb in problems]
+    losses = [networks.mse(lm.nets, pb) for pb in problems]
     for k, (subtask, joint) in enumerate(keys):
         per_net[f"{subtask}/{joint}"] = {
             "train_mse": float(losses[0][k]),
@@ -467,7 +451,7 @@ def build_report(
             per_net[f"{subtask}/{joint}"]["bayesian"] = {
                 "effective_parameters": float(lm.gamma[k]), "parameters": float(lm.n_params[k]),
                 "beta": float(lm.beta[k]),
-                **{f"alpha_{g}": float(a) for g, a in zip(nn.BAYES_GROUPS, lm.alpha[k],
+                **{f"alpha_{g}": float(a) for g, a in zip(networks.BAYES_GROUPS, lm.alpha[k],
                                                           strict=True)}}
     goal_all = goal_err["error"].to_numpy()
     goal_stats = {}
@@ -492,7 +476,7 @@ def build_report(
     traj_deg = np.rad2deg(traj["rmse_rad"].to_numpy()) if len(traj) else np.zeros(1)
     counts = split_df.groupby(["task", "part"]).size()
     se = goal_err["mean_standard_error"].to_numpy()
-    mean_floor = [float(np.rad2deg(nn.half_normal_quantile(se, q))) for q in (0.5, 0.95)]
+    mean_floor = [float(np.rad2deg(networks.half_normal_quantile(se, q))) for q in (0.5, 0.95)]
     summary = {
         "goal_error_deg_median": _stats_deg(goal_all)["median"],
         "goal_error_deg_p95": _stats_deg(goal_all)["p95"],
@@ -592,7 +576,7 @@ def build_report(
 
 
 def write_live(
-    lm: nn.TrainResult, adam: nn.TrainResult, metrics: dict[str, Any], reports: Path
+    lm: networks.TrainResult, adam: networks.TrainResult, metrics: dict[str, Any], reports: Path
 ) -> None:
     """dvclive curves (x = iteration) and `reports/train_curves/<optimizer>.csv` (with the
     elapsed wall time, for a loss-vs-time plot of LM against Adam)."""

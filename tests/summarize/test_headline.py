@@ -70,3 +70,35 @@ def test_reference_figures_are_reported_but_never_counted() -> None:
     assert s["figures"]["ref_pass"]["passed"] and not s["figures"]["ref_fail"]["passed"]
     assert s["figures"]["ref_pass"]["reference"] and not s["figures"]["ours"]["reference"]
     assert set(flat(s)) == {"ours", "ref_pass", "ref_fail"}
+
+
+def test_uncounted_figures_are_reported_beside_the_headline_but_never_judged() -> None:
+    """Issue 29: the goal error against its floor stays in summary.json with its target and
+    pass/fail, while the headline judges the networks against the same-run reference."""
+    figures = [fig(name="ours", target=2.0), fig(name="vs_floor", target=1.0, counted=False),
+               fig(name="vs_floor_ok", target=2.0, counted=False)]
+    s = headline(METRICS, figures)
+    assert s["n_figures"] == 1 and s["n_passed"] == 1 and s["failed"] == []
+    assert s["reported"] == ["vs_floor", "vs_floor_ok"] and s["references"] == []
+    assert s["figures"]["vs_floor"]["passed"] is False
+    assert s["figures"]["vs_floor"]["counted"] is False
+    assert "counted" not in s["figures"]["ours"]
+    assert set(flat(s)) == {"ours", "vs_floor", "vs_floor_ok"}
+
+
+def test_the_committed_headline_judges_the_networks_against_the_reference_learner() -> None:
+    """params.yaml: the goal-error headline is relative to the GP reference's error on the same
+    test part (ratio <= 1); the floor ratio is reported, not counted."""
+    import yaml
+
+    from tests.helpers.repo import ROOT
+
+    figures = {f["name"]: f for f in yaml.safe_load((ROOT / "params.yaml").read_text())
+               ["summary"]["figures"]}
+    for q in ("median", "p95"):
+        head = figures[f"train_goal_error_deg_{q}"]
+        assert head["relative_to"] == f"summary.goal_gp_error_vs_position_mean_deg_{q}"
+        assert head["target"] == 1.0 and head.get("counted", True)
+        floor = figures[f"train_goal_error_vs_floor_{q}"]
+        assert floor["relative_to"] == f"summary.goal_vs_position_mean_floor_deg_{q}"
+        assert floor["counted"] is False
