@@ -91,9 +91,10 @@ def test_second_repro_is_a_no_op_and_a_forced_run_reproduces_the_hashes(repo) ->
     # for the same property byte for byte by tests/simulate/test_stage.py:
     # test_same_seed_same_bytes and tests/train/test_stage.py:
     # test_retraining_reproduces_the_weights_bit_for_bit.
-    before = _lock_outs(repo, "fit")
+    # (The data, not the Rerun recording: a recording's bytes differ from run to run.)
+    before = _lock_outs(repo, "fit")["data/fit"]
     run(["dvc", "repro", "--force", "--single-item", "fit"], repo, timeout=1800)
-    assert _lock_outs(repo, "fit") == before
+    assert _lock_outs(repo, "fit")["data/fit"] == before
 
 
 def _exp_runs(shown) -> list[dict]:

@@ -18,8 +18,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
-from pipeline import viewcheck, viz
+from pipeline import viewcheck
 from pipeline.core import kinematics as kin
+from pipeline.core import viz
 from tests.helpers.rrd import assert_opens_on_content, driven_arms
 
 
