@@ -10,10 +10,12 @@ export PYTHONHASHSEED := 0
 
 .PHONY: setup native-deps repro test test-fast bench look docs-pictures lint format clean-venv worlds
 
+# --no-compile: bytecode for the ~20k installed modules took half the install (105 s -> 49 s);
+# Python compiles the few hundred a run imports on first use.
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet --no-compile -e '.[dev]'
 	@if [ -n "$$CI" ]; then $(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true; fi
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)

@@ -38,7 +38,7 @@ def chained_plans(runtime, params, inputs) -> list[tuple[tuple[np.ndarray, ...],
     runtime: per subtask, (requests (5 arrays), the runtime's `PlanOutputs`)."""
     from pipeline.core.tasks import TASKS
     from pipeline.export import stage
-    from pipeline.planner.runtime import rest_posture_from_params
+    from pipeline.planner.rest import rest_posture_from_params
 
     gca = inputs["subjects"][["upper_arm_m", "forearm_m"]].to_numpy(float)
     rest = rest_posture_from_params(params, inputs["demos"])

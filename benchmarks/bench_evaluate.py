@@ -64,7 +64,7 @@ def _planner_cycle() -> dict:
         return {"planner_cycle": "skipped: data/models/networks.pt not found"}
     import pandas as pd
 
-    from pipeline.planner.runtime import build_planner
+    from pipeline.planner.build import build_planner
 
     torch.set_num_threads(1)
     scene = json.loads(Path("data/sim/scene/scene.json").read_text())

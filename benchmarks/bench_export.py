@@ -113,9 +113,10 @@ def run() -> dict:
 
     # The pipeline's planner behind its envelope, as the export's parity runs it.
     from pipeline.export import stage
+    from pipeline.planner.build import planner_from_params
     from pipeline.planner.envelope import SafePlanner
     from pipeline.planner.executability import body_from_params
-    from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+    from pipeline.planner.rest import rest_posture_from_params
 
     params = load_all_params(REPO / "params.yaml")
     inputs = stage.load_inputs(params.paths)

@@ -33,9 +33,10 @@ def _setup() -> dict[str, Any]:
     from pipeline.cli import load_all_params
     from pipeline.core.tasks import TASKS
     from pipeline.export import freeze, stage
+    from pipeline.planner.build import planner_from_params
     from pipeline.planner.envelope import SafePlanner, rest_postures
     from pipeline.planner.executability import body_from_params
-    from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+    from pipeline.planner.rest import rest_posture_from_params
 
     params = load_all_params(ROOT / "params.yaml")
     paths = params.paths.under(ROOT)

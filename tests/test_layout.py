@@ -193,10 +193,12 @@ def contract_modules(graph: dict[str, set[str]]) -> set[str]:
 def floor_placement_violations(graph: dict[str, set[str]]) -> list[str]:
     """Floor modules (core/, planner/) that only one stage, or none, uses.
 
-    A module in a floor is imported directly by two stages or more, or only by other floor
-    modules (a building block of them), or belongs to the planner contract. A module that one
-    stage alone imports belongs in that stage's package: the DVC deps are whole folders, so an
-    edit to it in a floor would rerun stages that never call it.
+    A module in a floor serves two stages or more (directly, or through the floor modules that
+    import it), or only other floor modules (a building block of them), or belongs to the
+    planner contract. A module that one stage alone uses belongs in that stage's package: the
+    DVC deps are whole folders, so an edit to it in a floor would rerun stages that never call
+    it. (The rule is per module: a module that a second stage uses for one function passes;
+    such splits, like the time-scale calibration's, are found by reading.)
     """
     stages_of: dict[str, set[str]] = {}
     floor_users: dict[str, set[str]] = {}
@@ -210,12 +212,20 @@ def floor_placement_violations(graph: dict[str, set[str]]) -> list[str]:
             elif own is not None:
                 stages_of.setdefault(imp, set()).add(own)
     contract = contract_modules(graph)
+
+    def served(module: str, seen: frozenset = frozenset()) -> set[str]:
+        """The stages that use `module`, directly or through the floor modules importing it."""
+        out = set(stages_of.get(module, set()))
+        for user in floor_users.get(module, set()) - seen:
+            out |= served(user, seen | {module})
+        return out
+
     bad = []
     for module in sorted(graph):
         if floor(module) not in FLOORS or module.split(".")[-1] in ("errors", "params") \
                 or module in ("pipeline.core", "pipeline.planner") or module in contract:
             continue
-        stages = stages_of.get(module, set())
+        stages = served(module)
         if len(stages) == 1:
             bad.append(f"{module} is used by one stage only ({next(iter(stages))}): move it there")
         elif not stages and not floor_users.get(module):

@@ -64,7 +64,12 @@ def test_the_document_has_the_steps_it_promises() -> None:
 @pytest.fixture(scope="module")
 def dropped(tmp_path_factory) -> dict:
     tmp = tmp_path_factory.mktemp("dropin")
-    repo = copy_repo(tmp / "repo", small_profile())
+    # The small profile with fewer evaluation positions and GCA arms: what this test checks is
+    # the recordings' safety and that every stage runs on them, not the scores.
+    profile = small_profile()
+    profile["protocol"].update({"eval_counts": {"drink": 6, "pour": 3, "shap": 3},
+                                "gca": {**profile["protocol"]["gca"], "step_m": 0.08}})
+    repo = copy_repo(tmp / "repo", profile)
     # The lab's sessions: a simulation written elsewhere, without its ground truth.
     params = yaml.safe_load((repo / "params.yaml").read_text())
     params["seed"] = 20240501  # another world than the repository's own simulation

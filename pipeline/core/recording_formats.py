@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from pipeline.core.registry import lookup
+
 __all__ = ["FORMATS", "IMU_SUFFIX", "RecordingFormat", "by_file_suffix", "by_storage", "get",
            "names", "suffix_list", "written_names"]
 
@@ -92,11 +94,7 @@ def written_names() -> tuple[str, ...]:
 
 def get(name: str) -> RecordingFormat:
     """The format `name`; `ValueError` naming it and the known ones otherwise."""
-    try:
-        return FORMATS[name]
-    except KeyError:
-        raise ValueError(f"unknown NESM log format {name!r} (known: "
-                         f"{', '.join(FORMATS)})") from None
+    return lookup(FORMATS, name, "NESM log format")
 
 
 def by_file_suffix(suffix: str) -> RecordingFormat | None:

@@ -112,7 +112,7 @@ def wrist_target_map(subtask_id: str, geometry: Geometry) -> tuple[str | None, n
     object position + offset, ``(None, point)`` for a fixed scene point, None for rest (a
     posture, see the module docstring).
 
-    The one definition the runtime planner's adaptation (`planner.runtime.target_map`) and
+    The one definition the runtime planner's adaptation (`planner.scene.target_map`) and
     `build_targets` share.
     """
     sub = SUBTASKS[subtask_id]

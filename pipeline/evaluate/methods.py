@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.core.registry import lookup
 from pipeline.core.targets import SubtaskTarget, Targets
 from pipeline.evaluate import baselines as bl
 from pipeline.evaluate.errors import UnknownMethodError
@@ -116,11 +117,7 @@ def registered(method: Method) -> Iterator[Method]:
 
 def get(name: str) -> Method:
     """The method `name`; `UnknownMethodError` naming it and the known ones otherwise."""
-    try:
-        return _TABLE[name]
-    except KeyError:
-        raise UnknownMethodError(f"unknown evaluation method {name!r} (known: "
-                                 f"{', '.join(_TABLE)})") from None
+    return lookup(_TABLE, name, "evaluation method", UnknownMethodError)
 
 
 def all_methods() -> tuple[Method, ...]:

@@ -795,51 +795,44 @@ def _section_feasibility(r: ReportInputs) -> list[str]:
 
 def _section_adaptation(r: ReportInputs) -> list[str]:
     """The DMP planner before and after the anthropometry adaptation."""
-    summary = r.summary
-    out: list[str] = []
-    ad = summary.get("adaptation") or {}
-    if ad.get("ca"):
-        rows = []
-        for name in ("ca", "gca"):
-            for loops, e in (ad.get(name) or {}).items():
-                errs = "; ".join(f"{s} {v['median_mm']:.2f}/{v['p95_mm']:.2f}/{v['max_mm']:.1f}"
-                                 for s, v in e["wrist_err"].items() if s != "2-2")
-                rows.append([name.upper(), loops, _f(e["success_rate"]),
-                             _f(e.get("executable_rate")),
-                             ", ".join(f"{t} {_f(v)}" for t, v in e["tasks"].items()),
-                             errs or "–"])
-        out += ["## The DMP planner before and after the anthropometry adaptation", "",
-                "Loops of the output correction (paper 2.3.2.3, Figure 5: a damped Newton step "
-                "of the NESM joints on the wrist error, then wPS from the fixed orientation "
-                "target). 0 loops = the networks' own goals. Wrist error = distance of the "
-                "reached wrist to its target (median / p95 / max, mm). Default: "
-                f"{ad.get('default_loops')} loops.", "",
-                _table(["analysis", "loops", "success [%]", "executable [%]",
-                        "success per task [%]", "wrist error median/p95/max [mm]"], rows), ""]
-    return out
+    ad = r.summary.get("adaptation") or {}
+    if not ad.get("ca"):
+        return []
+    rows = []
+    for name in ("ca", "gca"):
+        for loops, e in (ad.get(name) or {}).items():
+            errs = "; ".join(f"{s} {v['median_mm']:.2f}/{v['p95_mm']:.2f}/{v['max_mm']:.1f}"
+                             for s, v in e["wrist_err"].items() if s != "2-2")
+            rows.append([name.upper(), loops, _f(e["success_rate"]),
+                         _f(e.get("executable_rate")),
+                         ", ".join(f"{t} {_f(v)}" for t, v in e["tasks"].items()),
+                         errs or "–"])
+    return ["## The DMP planner before and after the anthropometry adaptation", "",
+            "Loops of the output correction (paper 2.3.2.3, Figure 5: a damped Newton step "
+            "of the NESM joints on the wrist error, then wPS from the fixed orientation "
+            "target). 0 loops = the networks' own goals. Wrist error = distance of the "
+            "reached wrist to its target (median / p95 / max, mm). Default: "
+            f"{ad.get('default_loops')} loops.", "",
+            _table(["analysis", "loops", "success [%]", "executable [%]",
+                    "success per task [%]", "wrist error median/p95/max [mm]"], rows), ""]
 
 
 def _section_baseline_variants(r: ReportInputs) -> list[str]:
     """The baselines given other targets (diagnostic)."""
-    summary = r.summary
-    out: list[str] = []
-    variants = summary.get("baseline_variants") or {}
-    if variants:
-        rows = []
-        for name, e in variants.items():
-            for m in methods.baseline_names():
-                if m in e:
-                    rows.append([f"`{name}`", _label(m), _f(e[m]["success_rate"]),
-                                 _f(summary["ca_success_rate"].get(m)),
-                                 ", ".join(f"{t} {_f(v)}" for t, v in e[m]["tasks"].items())])
-        out += ["## The baselines given other targets (diagnostic, not the scoreboard)", "",
-                "CA success (eq. 36, primary criterion) when the baselines are given these targets "
-                "instead (the scored wrist points are the same; the criterion's literal indices do "
-                "not depend on the hand axis a planner is given):",
-                "", *[f"- `{k}`: {v['what']}" for k, v in variants.items()], "",
-                _table(["given", "method", "success [%]", "with the shared targets [%]",
-                        "per task [%]"], rows), ""]
-    return out
+    variants = r.summary.get("baseline_variants") or {}
+    if not variants:
+        return []
+    rows = [[f"`{name}`", _label(m), _f(e[m]["success_rate"]),
+             _f(r.summary["ca_success_rate"].get(m)),
+             ", ".join(f"{t} {_f(v)}" for t, v in e[m]["tasks"].items())]
+            for name, e in variants.items() for m in methods.baseline_names() if m in e]
+    return ["## The baselines given other targets (diagnostic, not the scoreboard)", "",
+            "CA success (eq. 36, primary criterion) when the baselines are given these targets "
+            "instead (the scored wrist points are the same; the criterion's literal indices do "
+            "not depend on the hand axis a planner is given):",
+            "", *[f"- `{k}`: {v['what']}" for k, v in variants.items()], "",
+            _table(["given", "method", "success [%]", "with the shared targets [%]",
+                    "per task [%]"], rows), ""]
 
 
 def _section_paper_gaps(r: ReportInputs) -> list[str]:

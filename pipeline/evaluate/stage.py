@@ -51,8 +51,9 @@ from pipeline.evaluate.errors import EvaluateInputError
 from pipeline.evaluate.params import SECTIONS
 from pipeline.evaluate.recording import record
 from pipeline.planner import executability as ex
+from pipeline.planner.build import planner_from_params
 from pipeline.planner.params import SECTIONS as PLANNER_SECTIONS
-from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+from pipeline.planner.rest import rest_posture_from_params
 
 STAGE = "evaluate"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).

@@ -39,6 +39,7 @@ from pipeline.export import freeze, recording
 from pipeline.export.errors import ExportInputError, ExportParityError
 from pipeline.export.params import SECTIONS
 from pipeline.planner import artifact, description
+from pipeline.planner.build import planner_from_params
 from pipeline.planner.envelope import (
     CONTEXT_WIDTH,
     Envelope,
@@ -49,7 +50,7 @@ from pipeline.planner.envelope import (
 from pipeline.planner.executability import body_from_params, limits_from_params
 from pipeline.planner.native import NativePlanner
 from pipeline.planner.params import SECTIONS as PLANNER_SECTIONS
-from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+from pipeline.planner.rest import rest_posture_from_params
 
 STAGE = "export"
 # The params keys this stage reads; dvc.yaml lists the same (a test checks).

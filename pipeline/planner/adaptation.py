@@ -41,6 +41,7 @@ import torch
 from pipeline.core.kinematics import (
     forward_kinematics,
     limit_violation,
+    link_rotations,
     reach_shell,
     swivel_postures,
 )
@@ -109,7 +110,7 @@ def palm_wps(q4: torch.Tensor, palm_dir: torch.Tensor, palm_axis: torch.Tensor |
     thumb side y_H where it is 1 (`core.targets.fixed_orientation`). The same as
     `kinematics.wps_for_palm` / `kinematics.wps_phase` (tested), with the columns of R_04 =
     R_x(q1) R_y(q2) R_z(−q3) R_y(−q4) dotted with the direction written out (no 3 × 3 products
-    over the swivel grid); `Planner._palm_correction` uses the same two formulas."""
+    over the swivel grid); `palm_correction` uses the same two formulas."""
     da, db = _hand_components(q4, palm_dir)
     return _wps_from_components(da, db, palm_axis)
 
@@ -280,3 +281,118 @@ def range_scale(base: torch.Tensor, forcing: torch.Tensor, limits: torch.Tensor,
     room = torch.where(forcing > 0, hi - base, lo - base)
     ratio = torch.where(forcing != 0, room / forcing, math.inf)
     return ratio.amin(-1).clamp(0.0, 1.0)
+
+
+# ------------------------------------------------------------------- the output mode, the palm
+
+
+def reach_error(goals: torch.Tensor, target: torch.Tensor, arm_lengths: torch.Tensor
+                ) -> torch.Tensor:
+    """e = P_d − FK_patient(Q) (B, 3) [m]: the wrist's miss for arm lengths (B, 2)."""
+    wrist = forward_kinematics(goals, arm_lengths[:, 0], arm_lengths[:, 1]).wrist
+    return target - wrist
+
+
+def _solve_spd3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """x = a⁻¹ b for (B, 3, 3) symmetric positive-definite `a` by the adjugate (closed form).
+
+    `torch.linalg.solve` has no AOTInductor C shim (it falls back to a slow path that can raise
+    inside the compiled graph); with the damping the matrix is well conditioned, and the
+    closed form agrees with it to ~1e-17.
+    """
+    a00, a01, a02 = a[:, 0, 0], a[:, 0, 1], a[:, 0, 2]
+    a11, a12, a22 = a[:, 1, 1], a[:, 1, 2], a[:, 2, 2]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    adj = torch.stack([torch.stack([c00, c01, c02], -1), torch.stack([c01, c11, c12], -1),
+                       torch.stack([c02, c12, c22], -1)], -2)
+    return _matvec(adj, b) / det[:, None]
+
+
+def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """a v for (B, m, n) `a` and (B, n) `v` as a broadcast product and sum.
+
+    Not ``a @ v``: a matmul is an extern (BLAS) kernel in the AOTInductor graph, and a single
+    extern kernel turns off the stack allocation of every intermediate buffer (`pipeline.export
+    .compile_aoti`); the product and sum fuse into the generated kernel instead.
+    """
+    return (a * v[..., None, :]).sum(-1)
+
+
+def wrist_position_jacobian(q: torch.Tensor, upper_arm: torch.Tensor, forearm: torch.Tensor
+                            ) -> torch.Tensor:
+    """Wrist position Jacobian (..., 3, 4) w.r.t. the four NESM joints, torch.
+
+    Column i is a_i × (p − o_i): the joint axes a_i as in `kinematics.joint_axes` (sAA, sFE, sIE
+    through the shoulder, eFE through the elbow); wPS does not move the wrist centre.
+    """
+    r01, r02, r03, _, _ = link_rotations(q)
+    pose = forward_kinematics(q, upper_arm, forearm)
+    ex = torch.zeros_like(pose.wrist) + torch.tensor([1.0, 0.0, 0.0], dtype=pose.wrist.dtype)
+    axes = [ex, r01[..., :, 1], -r02[..., :, 2], -r03[..., :, 1]]
+    levers = [pose.wrist, pose.wrist, pose.wrist, pose.wrist - pose.elbow]
+    cols = [torch.cross(a, r, dim=-1) for a, r in zip(axes, levers, strict=True)]
+    return torch.stack(cols, dim=-1)
+
+
+def min_norm_step(jac: torch.Tensor, err: torch.Tensor, damping_m: float) -> torch.Tensor:
+    """Jᵀ(JJᵀ + λ²I)⁻¹ e (B, 4): the damped minimum-norm joint step for a wrist error."""
+    jjt = ((jac[:, :, None, :] * jac[:, None, :, :]).sum(-1)
+           + (damping_m**2) * torch.eye(3, dtype=jac.dtype))
+    return _matvec(jac.transpose(1, 2), _solve_spd3(jjt, err))
+
+
+def output_correction(goals: torch.Tensor, err: torch.Tensor, arm_lengths: torch.Tensor,
+                      limits: torch.Tensor, damping_m: float) -> torch.Tensor:
+    """Q ← Q + J⁺e on the NESM joints (the ``output`` mode), kept inside `limits` (5, 2).
+
+    A joint that the minimum-norm step would push past its range is held at the limit and
+    the step is solved again with the other joints (the columns of the held ones zeroed);
+    the result is clamped once more. Fixed operations, no branching: export-friendly.
+    """
+    jac = wrist_position_jacobian(goals, arm_lengths[:, 0], arm_lengths[:, 1])  # (B, 3, 4)
+    q4 = goals[:, :4]
+    lo, hi = limits[:4, 0], limits[:4, 1]
+    first = q4 + min_norm_step(jac, err, damping_m)
+    held = torch.minimum(torch.maximum(first, lo), hi)
+    free = (held == first).to(goals.dtype)  # (B, 4)
+    residual = err - _matvec(jac, held - q4)  # linearised error left
+    second = held + min_norm_step(jac * free[:, None, :], residual, damping_m)
+    second = torch.minimum(torch.maximum(second, lo), hi)
+    # The re-solve can be ill-conditioned (the free joints near a singular set) and a target
+    # may be out of reach inside the ranges: keep, per request, whichever of the unchanged
+    # goal and the two clamped candidates puts the wrist nearest the target, so a loop never
+    # increases the reach error.
+    target = forward_kinematics(goals, arm_lengths[:, 0], arm_lengths[:, 1]).wrist + err
+    best = torch.cat([torch.minimum(torch.maximum(q4, lo), hi), goals[:, 4:]], dim=1)
+    best_err = reach_error(best, target, arm_lengths).norm(dim=1)
+    for cand4 in (held, second):
+        cand = torch.cat([cand4, goals[:, 4:]], dim=1)
+        cand_err = reach_error(cand, target, arm_lengths).norm(dim=1)
+        better = cand_err < best_err
+        best = torch.where(better[:, None], cand, best)
+        best_err = torch.where(better, cand_err, best_err)
+    return best
+
+
+def palm_correction(goals: torch.Tensor, palm_dir: torch.Tensor, palm_axis: torch.Tensor,
+                    palm_fix: torch.Tensor, limits: torch.Tensor) -> torch.Tensor:
+    """wPS of the goal from the subtask's fixed orientation target on the adapted NESM
+    joints (`core.targets.fixed_orientation`: palm normal or thumb side to +y_B, eqs 29-30;
+    eqs 24-25's construction): the adaptation moved the arm, so the demonstrated wPS no
+    longer turns the hand where the task needs it. Kept in the wPS range; subtasks without
+    a fixed orientation (pouring, the mouth, rest) keep the learnt wPS."""
+    nesm = torch.cat([goals[:, :4], torch.zeros_like(goals[:, :1])], -1)
+    r04 = link_rotations(nesm)[3]
+    d = palm_dir
+    da, db = (r04[:, :, 0] * d).sum(-1), (r04[:, :, 1] * d).sum(-1)
+    thumb = palm_axis  # 1: the thumb side y_H, 0: the palm normal x_H
+    wps = (1 - thumb) * torch.atan2(da, db) + thumb * torch.atan2(-db, da)
+    wps = torch.minimum(torch.maximum(wps, limits[4, 0]), limits[4, 1])
+    fix = palm_fix
+    return torch.cat([goals[:, :4], (fix * wps + (1 - fix) * goals[:, 4])[:, None]], -1)

@@ -49,7 +49,7 @@ SCHEMA_VERSION = "2.0"
 MANIFEST_FILE = "manifest.json"
 ARRAYS_FILE = "planner.safetensors"
 SUMS_FILE = "SHA256SUMS"
-# `pipeline.planner.runtime.rollout_maps_for` integrates every subtask's DMP with RK4 at this
+# `pipeline.planner.build.rollout_maps_for` integrates every subtask's DMP with RK4 at this
 # many steps per controller sample; the runtime must integrate it the same way.
 ROLLOUT_SUBSTEPS = 2
 # The DMP phase ends at s = 1; past it the forcing term is off (the settle tail).

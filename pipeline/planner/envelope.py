@@ -492,7 +492,7 @@ class SafePlanner(nn.Module):
 
 def rest_postures(rest_q: np.ndarray, arms: np.ndarray) -> np.ndarray:
     """Start joints (A, 5) of every task for arms (A, 2): the rest posture (5,) [rad] of
-    `pipeline.planner.runtime.rest_posture`, the same for every arm, as `evaluate` starts its
+    `pipeline.planner.rest.rest_posture`, the same for every arm, as `evaluate` starts its
     chains."""
     return np.tile(np.asarray(rest_q, dtype=float), (len(np.asarray(arms)), 1))
 

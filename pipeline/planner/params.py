@@ -1,7 +1,7 @@
 """`params.yaml:planner` — the runtime planner's settings, shared by train, evaluate and export.
 
 The evaluated planner and the exported one are built from this one section
-(`pipeline.planner.runtime.planner_from_params`), so they cannot differ in their settings.
+(`pipeline.planner.build.planner_from_params`), so they cannot differ in their settings.
 """
 
 from __future__ import annotations

@@ -58,142 +58,37 @@ Three corrections are implemented (`adaptation.mode`; docs/generalisation.md has
 
 `train` scores every mode (and the unbounded output correction) for the GCA subjects at every
 evaluation position (`pipeline.train.adaptation_scores`, `reports/train.json: adaptation`).
+
+Where the rest lives: `pipeline.planner.build` makes a `Planner` from the fit's bases, the
+networks and the scene (`build_planner`, `planner_from_params`); `pipeline.planner.adaptation`
+holds the corrections' maths; `pipeline.planner.scene` the reach targets;
+`pipeline.planner.rest` the rest posture.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
-import pandas as pd
 import torch
 
-from pipeline.core import dmp
-from pipeline.core.kinematics import JOINTS, forward_kinematics, link_rotations, within_limits
-from pipeline.core.targets import Geometry, fixed_orientation, wrist_target_map
-from pipeline.core.tasks import OBJECTS, SUBTASK_IDS, SUBTASKS, TASKS
-from pipeline.planner.adaptation import range_scale, reach_status, swivel_search
+from pipeline.core.tasks import SUBTASKS, TASKS
+from pipeline.planner.adaptation import (
+    output_correction,
+    palm_correction,
+    range_scale,
+    reach_error,
+    reach_status,
+    swivel_search,
+)
 from pipeline.planner.errors import PlannerError
 
 CONTEXT_SIZE = 6
 DTYPE = torch.float64
-NETWORKS_FORMAT = "exo-lbd-networks/1"
 # Rollout map rows [A; B; E] (the base) before the kernels' rows C (the forcing term).
 _BASE_ROWS = 3
 MODES = ("swivel", "output", "input")
-# networks.pt: the rest posture (5,) [rad] train took (`rest_posture_from_params`).
-REST_KEY = "rest_posture_rad"
-# networks.pt: {subtask: c >= 1}, the subtask runs c times slower (pipeline.train.time_scale)
-TIME_SCALE_KEY = "time_scale"
-
-
-def _solve_spd3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """x = a⁻¹ b for (B, 3, 3) symmetric positive-definite `a` by the adjugate (closed form).
-
-    `torch.linalg.solve` has no AOTInductor C shim (it falls back to a slow path that can raise
-    inside the compiled graph); with the damping the matrix is well conditioned, and the
-    closed form agrees with it to ~1e-17.
-    """
-    a00, a01, a02 = a[:, 0, 0], a[:, 0, 1], a[:, 0, 2]
-    a11, a12, a22 = a[:, 1, 1], a[:, 1, 2], a[:, 2, 2]
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    adj = torch.stack([torch.stack([c00, c01, c02], -1), torch.stack([c01, c11, c12], -1),
-                       torch.stack([c02, c12, c22], -1)], -2)
-    return _matvec(adj, b) / det[:, None]
-
-
-def _matvec(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """a v for (B, m, n) `a` and (B, n) `v` as a broadcast product and sum.
-
-    Not ``a @ v``: a matmul is an extern (BLAS) kernel in the AOTInductor graph, and a single
-    extern kernel turns off the stack allocation of every intermediate buffer (`pipeline.export
-    .compile_aoti`); the product and sum fuse into the generated kernel instead.
-    """
-    return (a * v[..., None, :]).sum(-1)
-
-
-# --------------------------------------------------------------------------- kinematics (torch)
-
-
-def wrist_position_jacobian(q: torch.Tensor, upper_arm: torch.Tensor, forearm: torch.Tensor
-                            ) -> torch.Tensor:
-    """Wrist position Jacobian (..., 3, 4) w.r.t. the four NESM joints, torch.
-
-    Column i is a_i × (p − o_i): the joint axes a_i as in `kinematics.joint_axes` (sAA, sFE, sIE
-    through the shoulder, eFE through the elbow); wPS does not move the wrist centre.
-    """
-    r01, r02, r03, _, _ = link_rotations(q)
-    pose = forward_kinematics(q, upper_arm, forearm)
-    ex = torch.zeros_like(pose.wrist) + torch.tensor([1.0, 0.0, 0.0], dtype=pose.wrist.dtype)
-    axes = [ex, r01[..., :, 1], -r02[..., :, 2], -r03[..., :, 1]]
-    levers = [pose.wrist, pose.wrist, pose.wrist, pose.wrist - pose.elbow]
-    cols = [torch.cross(a, r, dim=-1) for a, r in zip(axes, levers, strict=True)]
-    return torch.stack(cols, dim=-1)
-
-
-# --------------------------------------------------------------------------- scene targets
-
-
-def scene_points(scene: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """Reach geometry from ``scene.json``: mouth and rest points, grasp offsets, pour offset [m].
-
-    Raises `PlannerError` naming the missing key.
-    """
-
-    def vec(value: Any, key: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        if arr.shape != (3,) or not np.isfinite(arr).all():
-            raise PlannerError(f"scene.json: '{key}' must be 3 finite numbers, got {value!r}")
-        return arr
-
-    def get(path: str) -> Any:
-        node: Any = scene
-        for part in path.split("."):
-            if not isinstance(node, Mapping) or part not in node:
-                raise PlannerError(f"scene.json: missing key '{path}'")
-            node = node[part]
-        return node
-
-    out = {"mouth": vec(get("mouth"), "mouth"), "rest": vec(get("rest"), "rest"),
-           "pour_offset": vec(get("pour_offset"), "pour_offset")}
-    for obj in OBJECTS:
-        out[f"grasp_{obj}"] = vec(get(f"grasp_offset.{obj}"), f"grasp_offset.{obj}")
-    return out
-
-
-def target_map(subtask: str, points: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The reach target of a subtask as P_d = S · context + o: S (3, 6), o (3,).
-
-    From the one definition of `pipeline.core.targets.wrist_target_map`: an object target
-    selects that object's columns of the (zero-padded) context and adds its grasp offset; the
-    pour point is the glass plus the pour offset; the mouth is fixed. Rest has no wrist point
-    (a posture: `adapt` is 0 there) and maps to S = 0, o = the scene's rest point.
-    """
-    st = SUBTASKS[subtask]
-    task = TASKS[st.task]
-    geometry = Geometry(mouth=points["mouth"], rest_point=points["rest"],
-                        grasp_offset={o: points[f"grasp_{o}"] for o in OBJECTS},
-                        pour_offset=points["pour_offset"])
-    sel = np.zeros((3, CONTEXT_SIZE))
-    mapping = wrist_target_map(subtask, geometry)
-    if mapping is None:
-        return sel, points["rest"].copy()
-    obj, offset = mapping
-    if obj is None:
-        return sel, offset
-    if obj not in task.objects:
-        raise PlannerError(f"subtask {subtask}: target object '{obj}' is not in its context")
-    j = task.objects.index(obj)
-    sel[:, 3 * j: 3 * j + 3] = np.eye(3)
-    return sel, offset
 
 
 # --------------------------------------------------------------------------- the module
@@ -266,47 +161,12 @@ class Planner(torch.nn.Module):
 
     def reach_error(self, goals: torch.Tensor, target: torch.Tensor,
                     arm_lengths: torch.Tensor) -> torch.Tensor:
-        """e = P_d − FK_patient(Q) (B, 3) [m]."""
-        wrist = forward_kinematics(goals, arm_lengths[:, 0], arm_lengths[:, 1]).wrist
-        return target - wrist
-
-    def _min_norm_step(self, jac: torch.Tensor, err: torch.Tensor) -> torch.Tensor:
-        """Jᵀ(JJᵀ + λ²I)⁻¹ e (B, 4): the damped minimum-norm joint step for a wrist error."""
-        jjt = ((jac[:, :, None, :] * jac[:, None, :, :]).sum(-1)
-               + (self.damping_m**2) * torch.eye(3, dtype=jac.dtype))
-        return _matvec(jac.transpose(1, 2), _solve_spd3(jjt, err))
+        """e = P_d − FK_patient(Q) (B, 3) [m] (`adaptation.reach_error`)."""
+        return reach_error(goals, target, arm_lengths)
 
     def _output_correction(self, goals: torch.Tensor, err: torch.Tensor,
                            arm_lengths: torch.Tensor) -> torch.Tensor:
-        """Q ← Q + J⁺e on the NESM joints, kept inside `limits` (buffer (5, 2)).
-
-        A joint that the minimum-norm step would push past its range is held at the limit and
-        the step is solved again with the other joints (the columns of the held ones zeroed);
-        the result is clamped once more. Fixed operations, no branching: export-friendly.
-        """
-        jac = wrist_position_jacobian(goals, arm_lengths[:, 0], arm_lengths[:, 1])  # (B, 3, 4)
-        q4 = goals[:, :4]
-        lo, hi = self.limits[:4, 0], self.limits[:4, 1]
-        first = q4 + self._min_norm_step(jac, err)
-        held = torch.minimum(torch.maximum(first, lo), hi)
-        free = (held == first).to(goals.dtype)  # (B, 4)
-        residual = err - _matvec(jac, held - q4)  # linearised error left
-        second = held + self._min_norm_step(jac * free[:, None, :], residual)
-        second = torch.minimum(torch.maximum(second, lo), hi)
-        # The re-solve can be ill-conditioned (the free joints near a singular set) and a target
-        # may be out of reach inside the ranges: keep, per request, whichever of the unchanged
-        # goal and the two clamped candidates puts the wrist nearest the target, so a loop never
-        # increases the reach error.
-        target = forward_kinematics(goals, arm_lengths[:, 0], arm_lengths[:, 1]).wrist + err
-        best = torch.cat([torch.minimum(torch.maximum(q4, lo), hi), goals[:, 4:]], dim=1)
-        best_err = self.reach_error(best, target, arm_lengths).norm(dim=1)
-        for cand4 in (held, second):
-            cand = torch.cat([cand4, goals[:, 4:]], dim=1)
-            cand_err = self.reach_error(cand, target, arm_lengths).norm(dim=1)
-            better = cand_err < best_err
-            best = torch.where(better[:, None], cand, best)
-            best_err = torch.where(better, cand_err, best_err)
-        return best
+        return output_correction(goals, err, arm_lengths, self.limits, self.damping_m)
 
     def _swivel_correction(self, idx: torch.Tensor, goals: torch.Tensor, target: torch.Tensor,
                            arm_lengths: torch.Tensor, sweep: bool = True) -> torch.Tensor:
@@ -400,20 +260,8 @@ class Planner(torch.nn.Module):
         return goals, weights
 
     def _palm_correction(self, idx: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """wPS of the goal from the subtask's fixed orientation target on the adapted NESM
-        joints (`core.targets.fixed_orientation`: palm normal or thumb side to +y_B, eqs 29-30;
-        eqs 24-25's construction): the adaptation moved the arm, so the demonstrated wPS no
-        longer turns the hand where the task needs it. Kept in the wPS range; subtasks without
-        a fixed orientation (pouring, the mouth, rest) keep the learnt wPS."""
-        nesm = torch.cat([goals[:, :4], torch.zeros_like(goals[:, :1])], -1)
-        r04 = link_rotations(nesm)[3]
-        d = self.palm_dir[idx]
-        da, db = (r04[:, :, 0] * d).sum(-1), (r04[:, :, 1] * d).sum(-1)
-        thumb = self.palm_axis[idx]  # 1: the thumb side y_H, 0: the palm normal x_H
-        wps = (1 - thumb) * torch.atan2(da, db) + thumb * torch.atan2(-db, da)
-        wps = torch.minimum(torch.maximum(wps, self.limits[4, 0]), self.limits[4, 1])
-        fix = self.palm_fix[idx]
-        return torch.cat([goals[:, :4], (fix * wps + (1 - fix) * goals[:, 4])[:, None]], -1)
+        return palm_correction(goals, self.palm_dir[idx], self.palm_axis[idx],
+                               self.palm_fix[idx], self.limits)
 
     def _coefficients(self, idx: torch.Tensor, q_start: torch.Tensor, qd_start: torch.Tensor,
                       goals: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
@@ -526,8 +374,9 @@ class Planner(torch.nn.Module):
         subtask's own samples (in bounds: the longest subtask is stored last); samples from
         n_valid on are then replaced, positions by the last one and velocities by 0 (the plan
         ends at rest and stays there). The rows times the coefficients are summed in float64,
-        a broadcast product and sum, not a matmul (see `_matvec`), in two parts: the base (rows
-        [A; B; E]) and the forcing term (rows C), which the range guard scales by λ (5, B)
+        a broadcast product and sum, not a matmul (see `adaptation._matvec`), in two parts: the
+        base (rows [A; B; E]) and the forcing term (rows C), which the range guard scales by λ
+        (5, B)
         (`_guard`, from the positions; the velocities take the same λ).
         """
         coeffs = self._coefficients(idx, q_start, qd_start, goals, weights)  # (B, 5, R)
@@ -657,28 +506,7 @@ class Planner(torch.nn.Module):
         return {"t": np.arange(n) / self.rate_hz, "q": q[0, :n].numpy(), "qd": qd[0, :n].numpy()}
 
 
-# --------------------------------------------------------------------------- building
-
-
-def _basis_row(basis_df: pd.DataFrame, subtask: str, joint: str) -> pd.Series:
-    rows = basis_df[(basis_df["subtask"] == subtask) & (basis_df["joint"] == joint)]
-    if len(rows) != 1:
-        raise PlannerError(f"basis.parquet: expected one row for ({subtask}, {joint}), "
-                           f"found {len(rows)}")
-    return rows.iloc[0]
-
-
-def planner_input_slots(subtask: str, columns: Sequence[str] | None = None) -> list[int]:
-    """Where the network inputs `columns` of `subtask` (default `Subtask.input_columns()`) sit
-    in the planner's context vector (its task's `context_columns()` order)."""
-    task_cols = TASKS[SUBTASKS[subtask].task].context_columns()
-    columns = list(SUBTASKS[subtask].input_columns() if columns is None else columns)
-    missing = [c for c in columns if c not in task_cols]
-    if missing:
-        raise PlannerError(f"subtask {subtask}: inputs {missing} are not in its task's context "
-                           f"{task_cols}")
-    return [task_cols.index(c) for c in columns]
-
+# --------------------------------------------------------------------------- helpers
 
 def _one_subtask(idx: torch.Tensor) -> bool:
     """True when eager code plans a single subtask in every row of `idx` (never while
@@ -686,278 +514,3 @@ def _one_subtask(idx: torch.Tensor) -> bool:
     if torch.compiler.is_compiling() or torch.compiler.is_exporting() or len(idx) == 0:
         return False
     return bool((idx == idx[0]).all())
-
-
-def rollout_maps_for(basis_df: pd.DataFrame, subtask: str, s: np.ndarray,
-                     zero_start_acceleration: bool = False) -> list[dmp.RolloutMaps]:
-    """`pipeline.core.dmp` rollout maps of each joint of `subtask` on the normalised grid `s`
-    (which may run past s = 1: the forcing term is off there, the settle tail);
-    `zero_start_acceleration`: see `dmp.linear_rollout_maps`.
-
-    Joints with the same kernel count and constants share one integration (the maps' lead axis).
-    """
-    rows = [_basis_row(basis_df, subtask, joint) for joint in JOINTS]
-    groups: dict[tuple, list[int]] = {}
-    for j, row in enumerate(rows):
-        key = (len(row["centres"]), float(row["alpha_q"]), float(row["beta_q"]),
-               float(row["alpha_x"]))
-        groups.setdefault(key, []).append(j)
-    out: list[dmp.RolloutMaps | None] = [None] * len(JOINTS)
-    for (_, alpha_q, beta_q, alpha_x), js in groups.items():
-        basis = dmp.Basis(np.stack([np.asarray(rows[j]["centres"], float) for j in js]),
-                          np.stack([np.asarray(rows[j]["widths"], float) for j in js]),
-                          dmp.DMPConstants(alpha_q, beta_q, alpha_x))
-        maps = dmp.linear_rollout_maps(basis, s, substeps=2, forcing_end=1.0,
-                                       zero_start_acceleration=zero_start_acceleration)
-        for i, j in enumerate(js):
-            out[j] = dmp.RolloutMaps.from_responses(maps.s, maps.A, maps.B, maps.C[i: i + 1],
-                                                    maps.dA, maps.dB, maps.dC[i: i + 1],
-                                                    E=maps.E, dE=maps.dE)
-    return out  # type: ignore[return-value]
-
-
-def base_maps_eq1(basis_df: pd.DataFrame, subtask: str, s: np.ndarray) -> list[np.ndarray]:
-    """Per joint of `subtask`, the base rows [A; B; E] (3, 2 T) (positions then velocities) of eq. 1
-    as printed, without the zero-start term, on the grid `s`. They depend on the grid and on
-    alpha_q, beta_q only (not on the kernels: one dummy kernel integrates them), so joints with
-    the same constants share one integration."""
-    done: dict[tuple[float, float], np.ndarray] = {}
-    out = []
-    for joint in JOINTS:
-        row = _basis_row(basis_df, subtask, joint)
-        key = (float(row["alpha_q"]), float(row["beta_q"]))
-        if key not in done:
-            basis = dmp.Basis(np.array([[0.5]]), np.array([[1.0]]),
-                              dmp.DMPConstants(key[0], key[1], float(row["alpha_x"])))
-            m = dmp.linear_rollout_maps(basis, s, substeps=2, forcing_end=1.0)
-            done[key] = np.stack([np.concatenate([m.A, m.dA]), np.concatenate([m.B, m.dB]),
-                                  np.concatenate([m.E, m.dE])])
-        out.append(done[key])
-    return out
-
-
-def build_planner(basis_df: pd.DataFrame, networks: Mapping[str, Any], scene: Mapping[str, Any],
-                  rate_hz: float = 1000.0, loops: int = 2, mode: str = "swivel",
-                  damping_m: float = 1e-4, limits_rad: np.ndarray | None = None,
-                  rest_rad: np.ndarray | None = None, reach_tolerance_m: float = 0.010,
-                  swivel: Sequence[int] = (180, 3, 21), range_guard: bool = True,
-                  maps_dtype: torch.dtype = DTYPE, settle_fraction: float = 0.0,
-                  zero_start_acceleration: bool = False,
-                  time_scale: Mapping[str, float] | None = None,
-                  velocity_rad_s: np.ndarray | None = None) -> Planner:
-    """The runtime planner from `data/fit/basis.parquet`, `networks.pt` (loaded) and scene.json.
-
-    Parameters
-    ----------
-    basis_df : one row per (subtask, joint) (contracts.md "data/fit/")
-    networks : the dict `train` saves (`NETWORKS_FORMAT`)
-    scene : the parsed ``scene.json``
-    rate_hz : controller grid [Hz]; subtask k has round(τ_k (1 + settle_fraction) rate) + 1
-        samples
-    loops, mode, damping_m : anthropometry adaptation (`params.yaml: planner.adaptation`)
-    limits_rad : (5, 2) joint ranges the output correction keeps the goals in (the mechanical
-        ranges, `params.limits.mechanical_deg`); None: unbounded
-    rest_rad : (5,) [rad] the rest posture the rest subtasks end at (`rest_posture`; it must
-        lie inside `limits_rad`); None: the networks' rest goal, clipped into the ranges
-    reach_tolerance_m, swivel : a row is 'unreachable' when its adapted wrist misses the target
-        by more than this [m]; the swivel search's (grid, levels, points)
-    range_guard : shrink the learnt shape (the forcing term) of a joint whose plan would leave
-        `limits_rad` just enough to keep it inside (`adaptation.range_scale`)
-    maps_dtype : storage dtype of the rollout maps (float64, or float32 for the artifact);
-        the arithmetic is float64 either way (the range guard's included)
-    settle_fraction : the settle tail, as a fraction of τ: after the DMP's phase ends (t = τ)
-        the plan goes on with the forcing term off, the critically damped spring-damper bringing
-        every joint to rest at its goal (`planner.settle_fraction`; 0: the plan ends at t = τ)
-    zero_start_acceleration : plans from rest start with zero acceleration for any start, goal
-        and weights (`planner.zero_start_acceleration`, `dmp.linear_rollout_maps`); off: eq. 1
-        as printed, whose start acceleration is (α β (g − q0) + f(1)) / τ²
-    velocity_rad_s : (5,) [rad/s] the velocity limits the range guard keeps a replan inside
-        (a plan from a moving state; plans from rest are kept inside them by `time_scale`);
-        None: unbounded
-    time_scale : {subtask: c ≥ 1}: the subtask's DMP runs over c·τ instead of its demonstrated
-        τ, the same path with speeds / c and accelerations / c² (`pipeline.train.time_scale`,
-        calibrated by `train` and stored in `networks.pt`); None: the demonstrated durations
-    """
-    if networks.get("format") != NETWORKS_FORMAT:
-        raise PlannerError(f"networks: format {networks.get('format')!r}, "
-                           f"expected {NETWORKS_FORMAT!r}")
-    nets = networks["subtasks"]
-    subtasks = [s for s in SUBTASK_IDS if s in nets]
-    if not subtasks:
-        raise PlannerError("networks: no subtasks")
-    points = scene_points(scene)
-    hidden = int(networks["hidden"])
-    n_out = max(int(nets[s]["W2"].shape[1]) for s in subtasks)
-    for s in subtasks:  # every row first: a missing one fails before the slow maps
-        for joint in JOINTS:
-            _basis_row(basis_df, s, joint)
-    taus = scaled_taus([float(_basis_row(basis_df, s, JOINTS[0])["tau"]) for s in subtasks],
-                       subtasks, time_scale)
-    if not 0.0 <= settle_fraction <= 4.0:
-        raise PlannerError(f"settle_fraction must be in [0, 4], got {settle_fraction}")
-    n_valid = [round(t * (1.0 + settle_fraction) * rate_hz) + 1 for t in taus]
-    # Blocks of 2 n_valid columns, the longest subtask last: `Planner.rollout` reads T_max
-    # columns from each block's start, which then never runs past the end of `maps`.
-    order = sorted(range(len(n_valid)), key=lambda i: (n_valid[i], i))
-    starts = np.concatenate([[0], np.cumsum([2 * n_valid[i] for i in order])])
-    offsets = np.zeros(len(n_valid) + 1, dtype=np.int64)
-    offsets[order] = starts[:-1]
-    offsets[-1] = starts[-1]  # total columns
-    n, nj = len(subtasks), len(JOINTS)
-    buf = {
-        "W1": torch.zeros(n, nj, hidden, CONTEXT_SIZE, dtype=DTYPE),
-        "b1": torch.zeros(n, nj, hidden, dtype=DTYPE),
-        "W2": torch.zeros(n, nj, n_out, hidden, dtype=DTYPE),
-        "b2": torch.zeros(n, nj, n_out, dtype=DTYPE),
-        "x_mean": torch.zeros(n, CONTEXT_SIZE, dtype=DTYPE),
-        "x_std": torch.ones(n, CONTEXT_SIZE, dtype=DTYPE),
-        "y_mean": torch.zeros(n, nj, n_out, dtype=DTYPE),
-        "y_std": torch.ones(n, nj, n_out, dtype=DTYPE),
-        "target_sel": torch.zeros(n, 3, CONTEXT_SIZE, dtype=DTYPE),
-        "target_off": torch.zeros(n, 3, dtype=DTYPE),
-        "adapt": torch.ones(n, dtype=DTYPE),
-        "palm_dir": torch.zeros(n, 3, dtype=DTYPE),
-        "palm_fix": torch.zeros(n, dtype=DTYPE),
-        "palm_axis": torch.zeros(n, dtype=DTYPE),
-        "shift_input": torch.zeros(n, dtype=DTYPE),
-        "goal_mode": torch.zeros(n, nj, dtype=DTYPE),
-        "amplitude": torch.zeros(n, nj, dtype=DTYPE),
-        "tau": torch.tensor(taus, dtype=DTYPE),
-        "n_valid": torch.tensor(n_valid, dtype=torch.long),
-        "maps": torch.zeros(nj, n_out + 2, int(offsets[-1]), dtype=DTYPE),
-        # [A; B; E] of eq. 1 as printed (no zero-start term), same columns: the start-velocity
-        # guard scales the zero-start term between these and the maps' own base rows.
-        "base_eq1": torch.zeros(nj, _BASE_ROWS, int(offsets[-1]), dtype=DTYPE),
-        "map_offset": torch.as_tensor(offsets[:-1]),
-        "limits": torch.tensor([[-math.inf, math.inf]] * nj, dtype=DTYPE)
-        if limits_rad is None else torch.tensor(np.array(limits_rad, float), dtype=DTYPE),
-        "rest_q": torch.zeros(nj, dtype=DTYPE),
-        "velocity_limits": torch.full((nj,), math.inf, dtype=DTYPE) if velocity_rad_s is None
-        else torch.as_tensor(np.asarray(velocity_rad_s, float), dtype=DTYPE).clone(),
-        "has_rest": torch.tensor(0.0, dtype=DTYPE),
-    }
-    if rest_rad is not None:
-        rest = np.asarray(rest_rad, dtype=float)
-        lim = buf["limits"].numpy()
-        if rest.shape != (nj,) or not np.all(np.isfinite(rest)):
-            raise PlannerError(f"rest posture must be {nj} finite angles, got {rest_rad!r}")
-        if not within_limits(rest, lim):
-            raise PlannerError(f"rest posture {np.rad2deg(rest).round(2).tolist()} deg is outside "
-                               f"the joint ranges the planner keeps")
-        buf["rest_q"] = torch.as_tensor(rest, dtype=DTYPE)
-        buf["has_rest"] = torch.tensor(1.0, dtype=DTYPE)
-    for i, s in enumerate(subtasks):
-        net = nets[s]
-        n_in = int(net["W1"].shape[2])
-        columns = net.get("context_columns")
-        if columns is None:
-            raise PlannerError(f"networks of {s}: no context_columns (networks format "
-                               f"{NETWORKS_FORMAT} names the inputs of every network)")
-        slots = planner_input_slots(s, columns)
-        if len(slots) != n_in:
-            raise PlannerError(f"networks of {s}: {int(net['W1'].shape[2])} inputs but "
-                               f"context_columns {net.get('context_columns')}")
-        o = int(net["W2"].shape[1])
-        # A subtask's inputs sit at their place in the task's context; the other entries meet
-        # zero input weights (and unit scaling), so the network ignores them.
-        buf["W1"][i, :, :, slots] = net["W1"]
-        buf["b1"][i] = net["b1"]
-        buf["W2"][i, :, :o] = net["W2"]
-        buf["b2"][i, :, :o] = net["b2"]
-        buf["x_mean"][i, slots] = net["x_mean"]
-        buf["x_std"][i, slots] = net["x_std"]
-        buf["y_mean"][i, :, :o] = net["y_mean"]
-        buf["y_std"][i, :, :o] = net["y_std"]
-        sel, off = target_map(s, points)
-        buf["target_sel"][i] = torch.as_tensor(sel)
-        buf["target_off"][i] = torch.as_tensor(off)
-        buf["shift_input"][i] = float(SUBTASKS[s].target not in ("mouth", "rest"))
-        # Rest is a joint posture (see `rest_posture`): its goal is not pulled to a wrist point.
-        buf["adapt"][i] = float(SUBTASKS[s].target != "rest")
-        fixed = fixed_orientation(s)
-        if fixed is not None:
-            buf["palm_dir"][i] = torch.as_tensor(fixed[1], dtype=DTYPE)
-            buf["palm_fix"][i] = 1.0
-            buf["palm_axis"][i] = float(fixed[0] == "thumb")
-        # s = t / τ on the controller grid: 0 to 1 (the phase), then the settle tail.
-        grid = np.arange(n_valid[i]) / (taus[i] * rate_hz)
-        joint_maps = rollout_maps_for(basis_df, s, grid, zero_start_acceleration)
-        eq1 = base_maps_eq1(basis_df, s, grid)
-        for j, (joint, maps) in enumerate(zip(JOINTS, joint_maps, strict=True)):
-            row = _basis_row(basis_df, s, joint)
-            buf["goal_mode"][i, j] = float(row["mode"] == "goal")
-            buf["amplitude"][i, j] = float(row["amplitude"])
-            st = maps.stacked[0]  # (N + 2, 2 T_i): [A; B; C] positions then velocities
-            nk = st.shape[0] - 2
-            if nk + 1 > n_out:
-                raise PlannerError(f"basis ({s}, {joint}) has {nk} kernels but its network "
-                                   f"has {n_out - 1} weight outputs")
-            e = np.concatenate([maps.E, maps.dE])[None]  # the start-velocity response
-            rows = np.concatenate([st[:2], e, st[2:]])  # [A; B; E; C]
-            cols = slice(int(offsets[i]), int(offsets[i]) + 2 * n_valid[i])
-            buf["maps"][j, : nk + 3, cols] = torch.as_tensor(rows)
-            buf["base_eq1"][j, :, cols] = torch.as_tensor(eq1[j])
-    buf["maps"] = buf["maps"].to(maps_dtype)
-    return Planner(buf, subtasks, loops, mode, damping_m, rate_hz, reach_tolerance_m, swivel,
-                   range_guard)
-
-
-def rest_posture(demos: pd.DataFrame, fixed_deg: Sequence[float] | None = None) -> np.ndarray:
-    """The rest posture (5,) [rad] every task starts from and the rest subtasks return to.
-
-    Rest is a posture, not a point: a patient sits with the forearm on the table and the upper
-    arm hanging whatever the arm lengths, so the volunteer's demonstrated rest joints (the median
-    start of each task's first subtask, `demos` = ``data/fit/dmp.parquet``) serve every subject.
-    A fixed wrist point instead pushes long forearms into shoulder extension (sFE > 0, outside
-    the NESM's range). `fixed_deg` (params) overrides the demonstrations.
-    """
-    if fixed_deg is not None:
-        return np.deg2rad(np.asarray(fixed_deg, dtype=float))
-    firsts = [t.subtasks[0].id for t in TASKS.values()]
-    starts = demos[demos["subtask"].isin(firsts)].pivot_table(
-        index=["trial_id", "subtask"], columns="joint", values="q0")
-    if starts.empty:
-        raise PlannerError("no demonstrated task starts to take the rest posture from")
-    return np.median(starts[list(JOINTS)].to_numpy(float), axis=0)
-
-
-def rest_posture_from_params(params: Any, demos: pd.DataFrame | None) -> np.ndarray:
-    """The rest posture (5,) [rad] the stages (evaluate, export) start every task from:
-    ``planner.rest_posture_deg`` if set, else the volunteer's demonstrated rest joints."""
-    fixed = params.planner.rest_posture_deg
-    if fixed is None and demos is None:
-        raise PlannerError("data/fit/dmp.parquet: not found, and planner.rest_posture_deg is "
-                           "null (set it, or run `fit`)")
-    return rest_posture(demos, fixed)
-
-
-def planner_from_params(basis_df: pd.DataFrame, networks: Mapping[str, Any],
-                        scene: Mapping[str, Any], params: Any,
-                        maps_dtype: torch.dtype = DTYPE) -> Planner:
-    """The one way the stages (train, evaluate, export) build the planner from validated params,
-    so the evaluated planner and the exported one cannot differ in their settings (`export`
-    describes it, and checks the runtime against it)."""
-    tp = params.planner
-    ap = tp.adaptation
-    limits = params.limits.mechanical_deg.as_array_rad() if ap.respect_limits else None
-    rest = networks.get(REST_KEY)
-    return build_planner(basis_df, networks, scene, tp.rate_hz, ap.loops, ap.mode, ap.damping_m,
-                         limits, None if rest is None else np.asarray(rest, float),
-                         ap.reach_tolerance_m, (ap.swivel.grid, ap.swivel.levels,
-                                                ap.swivel.points), ap.range_guard,
-                         maps_dtype=maps_dtype, settle_fraction=tp.settle_fraction,
-                         zero_start_acceleration=tp.zero_start_acceleration,
-                         velocity_rad_s=params.limits.velocity_deg_s.as_array_rad(),
-                         time_scale=networks.get(TIME_SCALE_KEY) if tp.time_scale.enabled
-                         else None)
-
-
-def scaled_taus(taus: Sequence[float], subtasks: Sequence[str],
-                time_scale: Mapping[str, float] | None) -> list[float]:
-    """τ_k · c_k for each subtask (c = 1 where `time_scale` has none)."""
-    if time_scale is None:
-        return [float(t) for t in taus]
-    bad = {s: c for s, c in time_scale.items() if not (np.isfinite(c) and 1.0 <= c <= 10.0)}
-    if bad:
-        raise PlannerError(f"networks: time_scale must be in [1, 10], got {bad}")
-    return [float(t) * float(time_scale.get(s, 1.0)) for t, s in zip(taus, subtasks, strict=True)]

@@ -17,8 +17,9 @@ import torch
 from pipeline.core import kinematics as kin
 from pipeline.core.kinematics import within_limits
 from pipeline.core.tasks import TASKS
+from pipeline.planner.build import REST_KEY
 from pipeline.planner.errors import PlannerError
-from pipeline.planner.runtime import CONTEXT_SIZE, DTYPE, MODES, REST_KEY, Planner
+from pipeline.planner.runtime import CONTEXT_SIZE, DTYPE, MODES, Planner
 
 
 def _eval_requests(task_id: str, eval_positions: pd.DataFrame, arms: np.ndarray

@@ -25,7 +25,7 @@ import torch
 from pipeline.core import viz
 from pipeline.core.kinematics import JOINTS
 from pipeline.core.tasks import TASKS
-from pipeline.planner.runtime import rollout_maps_for
+from pipeline.planner.build import rollout_maps_for
 
 STAGE = "train"
 ITERATION = "iteration"

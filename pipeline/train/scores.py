@@ -7,7 +7,7 @@ import pandas as pd
 import torch
 
 from pipeline.core.kinematics import JOINTS
-from pipeline.planner.runtime import rollout_maps_for
+from pipeline.planner.build import rollout_maps_for
 from pipeline.train.networks import NetworkData
 
 

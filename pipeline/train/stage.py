@@ -27,15 +27,15 @@ from pipeline.core.logs import progress, setup_stage_logging
 from pipeline.core.params import load_params, stage_sections
 from pipeline.core.schema import read_json_object, read_parquet_table
 from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASK_IDS, SUBTASKS, TASKS
-from pipeline.planner.params import SECTIONS as PLANNER_SECTIONS
-from pipeline.planner.runtime import (
+from pipeline.planner.build import (
     NETWORKS_FORMAT,
     REST_KEY,
     TIME_SCALE_KEY,
     planner_from_params,
     planner_input_slots,
-    rest_posture_from_params,
 )
+from pipeline.planner.params import SECTIONS as PLANNER_SECTIONS
+from pipeline.planner.rest import rest_posture_from_params
 from pipeline.train import networks, split
 from pipeline.train.adaptation_scores import adaptation_errors, rest_errors
 from pipeline.train.errors import TrainInputError

@@ -23,7 +23,9 @@ from pipeline.cli import load_all_params
 from pipeline.core.kinematics import reach_shell, wrist_position
 from pipeline.core.tasks import SUBTASKS, TASKS
 from pipeline.planner.adaptation import _candidates, search_constants, swivel_search
-from pipeline.planner.runtime import Planner, build_planner, rest_posture
+from pipeline.planner.build import build_planner
+from pipeline.planner.rest import rest_posture
+from pipeline.planner.runtime import Planner
 from tests.helpers.controller import require_native_toolchain
 from tests.helpers.export_root import fake_networks
 from tests.helpers.repo import ROOT

@@ -17,11 +17,12 @@ import torch
 from pipeline.cli import load_all_params
 from pipeline.export import freeze, stage
 from pipeline.planner import artifact, description
+from pipeline.planner.build import planner_from_params
 from pipeline.planner.envelope import SafePlanner, decode_status
 from pipeline.planner.errors import PlannerArtifactError
 from pipeline.planner.executability import body_from_params
 from pipeline.planner.native import NativePlanner
-from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+from pipeline.planner.rest import rest_posture_from_params
 from tests.helpers.controller import EXIT, run
 
 pytestmark = pytest.mark.xdist_group("controller")

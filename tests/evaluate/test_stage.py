@@ -1,5 +1,5 @@
 """Stage `evaluate` end to end on a small synthetic upstream (scene from `pipeline.simulate.scene`,
-a stand-in planner built with `pipeline.planner.runtime.build_planner` from constant networks)."""
+a stand-in planner built with `pipeline.planner.build.build_planner` from constant networks)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from pipeline.core import dmp
 from pipeline.core import kinematics as kin
 from pipeline.core.tasks import SUBTASKS, TASKS
 from pipeline.evaluate import methods
-from pipeline.planner.runtime import NETWORKS_FORMAT
+from pipeline.planner.build import NETWORKS_FORMAT
 from pipeline.simulate import scene as sc
 from pipeline.simulate.params import ProtocolParams
 from tests.helpers.repo import ROOT, VENV_BIN
@@ -274,7 +274,7 @@ def test_rrd_verifies(evaluated):
 
 
 def test_shared_map_rollout_equals_planner_forward(evaluated):
-    from pipeline.planner.runtime import build_planner
+    from pipeline.planner.build import build_planner
 
     scene = json.loads((evaluated / "data/sim/scene/scene.json").read_text())
     planner = build_planner(pd.read_parquet(evaluated / "data/fit/basis.parquet"),

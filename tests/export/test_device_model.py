@@ -15,10 +15,11 @@ import torch
 from pipeline.cli import load_all_params
 from pipeline.export import freeze, stage
 from pipeline.planner import description
+from pipeline.planner.build import planner_from_params
 from pipeline.planner.envelope import decode_status, rest_postures
 from pipeline.planner.executability import body_from_params, executability, limits_from_params
 from pipeline.planner.native import NativePlanner
-from pipeline.planner.runtime import planner_from_params, rest_posture_from_params
+from pipeline.planner.rest import rest_posture_from_params
 from tests.helpers.controller import export_small_artifact
 from tests.helpers.export_root import prepare_root
 

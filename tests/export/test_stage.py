@@ -69,7 +69,8 @@ def test_positions_inside_the_training_hull_are_accepted(stage_root: Path) -> No
 
     from pipeline.cli import load_all_params
     from pipeline.export import stage
-    from pipeline.planner.runtime import build_planner, rest_posture_from_params
+    from pipeline.planner.build import build_planner
+    from pipeline.planner.rest import rest_posture_from_params
 
     params = load_all_params(stage_root / "params.yaml")
     inputs = stage.load_inputs(params.paths.under(stage_root))

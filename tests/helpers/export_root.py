@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from pipeline.core.tasks import SUBTASKS, TASKS
-from pipeline.planner.runtime import NETWORKS_FORMAT
+from pipeline.planner.build import NETWORKS_FORMAT
 from tests.helpers.train_data import make_dataset, write_dataset
 
 

@@ -182,7 +182,7 @@ def test_palm_wps_is_eqs_24_25() -> None:
 
 def test_palm_wps_of_the_thumb_side_is_eq_30s_construction() -> None:
     """palm_axis 1 turns the thumb side y_H onto the direction (`core.targets`' thumb_left
-    subtasks 3-1, 3-2), as `kinematics.wps_phase` and `Planner._palm_correction` do; per row."""
+    subtasks 3-1, 3-2), as `kinematics.wps_phase` and `adaptation.palm_correction` do; per row."""
     rng = np.random.default_rng(5)
     q = rng.uniform(-2.0, 2.0, (64, 4))
     d = rng.normal(size=(64, 3))

@@ -13,17 +13,11 @@ import torch
 from pipeline.core import dmp
 from pipeline.core.kinematics import JOINTS, geometric_jacobian, wrist_position
 from pipeline.core.tasks import SUBTASKS, TASKS
+from pipeline.planner.adaptation import wrist_position_jacobian
+from pipeline.planner.build import TIME_SCALE_KEY, build_planner, planner_input_slots, scaled_taus
+from pipeline.planner.errors import PlannerError
 from pipeline.planner.executability import finite_differences
-from pipeline.planner.runtime import (
-    TIME_SCALE_KEY,
-    PlannerError,
-    build_planner,
-    planner_input_slots,
-    scaled_taus,
-    scene_points,
-    target_map,
-    wrist_position_jacobian,
-)
+from pipeline.planner.scene import scene_points, target_map
 from pipeline.train import networks as nn
 from pipeline.train.time_scale import calibrate_time_scale
 from tests.helpers.train_data import SCENE, write_dataset
@@ -253,7 +247,7 @@ def test_limit_respecting_correction_keeps_goals_in_range_and_still_reduces_erro
 def test_closed_form_spd_solve_matches_torch_linalg():
     import torch
 
-    from pipeline.planner.runtime import _solve_spd3
+    from pipeline.planner.adaptation import _solve_spd3
 
     gen = torch.Generator().manual_seed(0)
     a = torch.randn(64, 3, 3, dtype=torch.float64, generator=gen)

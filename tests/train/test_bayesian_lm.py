@@ -17,13 +17,7 @@ from pipeline.train.params import LMParams, TrainParams
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny batched ops: threads only add synchronisation (and the CPU is shared)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/train/conftest.py
 
 
 def _problem(k=3, s=40, i=3, o=5, hidden=3, noise=0.1, seed=0, in_pad=0, s_pad=0, o_pad=0,

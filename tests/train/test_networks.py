@@ -13,13 +13,7 @@ from pipeline.train import networks as nn
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny batched ops: threads only add synchronisation (and the CPU is shared)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/train/conftest.py
 
 
 def _problem(k=3, s=40, i=3, o=5, hidden=4, noise=0.01, seed=0, in_pad=0, s_pad=0, o_pad=0):
