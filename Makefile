@@ -10,12 +10,15 @@ export PYTHONHASHSEED := 0
 
 .PHONY: setup native-deps repro test test-fast bench look docs-pictures lint format clean-venv worlds
 
-# --no-compile: bytecode for the ~20k installed modules took half the install (105 s -> 49 s);
-# Python compiles the few hundred a run imports on first use.
+# pip byte-compiles on one core (the install took 105 s); installed with --no-compile and then
+# compiled on every core it takes 67 s. The bytecode must exist: this machine sets PYTHONDONTWRITEBYTECODE, so without it every
+# Python process of the tests compiles torch and dvc again (measured: tests 805 -> 942 s).
+# Like pip's own step, it skips files that are not this Python's (torch ships a 3.12-only one).
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet --no-compile -e '.[dev]'
+	-@$(PY) -m compileall -q -j 0 $(VENV)/lib >/dev/null 2>&1
 	@if [ -n "$$CI" ]; then $(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true; fi
 	@rm -f $(VENV)/.installed-*
 	@touch $(STAMP)
