@@ -23,7 +23,6 @@ call per method, and writes:
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import logging
@@ -40,9 +39,10 @@ import torch
 from pipeline.core import kinematics as kin
 from pipeline.core import targets as tg
 from pipeline.core.atomic import atomic_write_text
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import Paths, load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import Paths, stage_sections
 from pipeline.core.schema import read_json_object, read_parquet_table
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASKS, TASKS
 from pipeline.evaluate import baselines as bl
 from pipeline.evaluate import indices as mt
@@ -826,13 +826,11 @@ def _finite(node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline evaluate")
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--no-gca", action="store_true", help="skip GCA-sim (quick look)")
-    args = parser.parse_args(argv or [])
-    params = load_params(args.params, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS}))
+    params, args = start_stage(
+        STAGE, argv, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS}),
+        add_arguments=lambda parser: parser.add_argument(
+            "--no-gca", action="store_true", help="skip GCA-sim (quick look)"))
     paths = params.paths
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     torch.set_num_threads(1)
     started = time.perf_counter()
     inputs = load_inputs(paths)

@@ -8,7 +8,6 @@ Writes data/models/networks.pt, data/models/split.parquet, reports/train.json,
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -23,9 +22,10 @@ import torch
 
 from pipeline.core.atomic import atomic_dir
 from pipeline.core.kinematics import JOINTS
-from pipeline.core.logs import progress, setup_stage_logging
-from pipeline.core.params import load_params, stage_sections
+from pipeline.core.logs import progress
+from pipeline.core.params import stage_sections
 from pipeline.core.schema import read_json_object, read_parquet_table
+from pipeline.core.stage_cli import start_stage
 from pipeline.core.tasks import OBJECT_COLUMNS, SUBTASK_IDS, SUBTASKS, TASKS
 from pipeline.planner.build import (
     NETWORKS_FORMAT,
@@ -222,15 +222,9 @@ def _train_lm(problems: list[networks.Problem], p, seed: int, restarts: int, com
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=f"python -m pipeline {STAGE}")
-    parser.add_argument("--params", default="params.yaml")
-    args = parser.parse_args(argv or [])
-    params = load_params(
-        args.params, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS})
-    )  # before any work
+    params, _ = start_stage(STAGE, argv, stage_sections(PARAMS, {**SECTIONS, **PLANNER_SECTIONS}))
     paths = params.paths
     p = params.train
-    setup_stage_logging(STAGE, paths["reports"] / "logs")
     torch.set_num_threads(p.torch_threads)
     torch.use_deterministic_algorithms(True)
     t_start = time.perf_counter()
